@@ -1,0 +1,170 @@
+"""Bounds on the linearization error: Hessian bound, Lipschitz constants, eta_2 and eta.
+
+Notation: `z = (x, u)`, `F: R^nx x R^nu -> R^nx` a discrete model, `H_i(z) = d^2 F_i / dz^2`.
+
+* Hessian bound. `eta_H >= sup_z ||H(z)||` with the norm `||H|| = sqrt(sum_i ||H_i||_2^2)`, the
+  one for which Taylor's theorem (Lagrange form, one intermediate point per component) gives
+      ||F(z) - F(zbar) - DF(zbar)(z - zbar)||_2 <= 1/2 eta_H ||z - zbar||_2^2.
+  `hessian_bound` evaluates `||H||` on a batch of points (uniform samples of the box, its
+  vertices and centre) and multiplies the largest value by `1 + margin`. That is an estimate:
+  for a model with a known closed form, compare with a certified bound (the arm has one,
+  `arm_hessian_bound`).
+* Lipschitz constants (paper's Assumption 2): `l1 >= sup ||dF/dx||_2`, `l2 >= sup ||dF/du||_2`
+  over the box (convex, so the mean value theorem applies).
+* eta_2, the paper's eq. (linearbound): `||Omega|| + eta_H (l1 ||dx|| + l2 ||du||)` with `Omega`
+  the affine term the paper drops from its model. Keeping the affine term `c` in the model
+  (as `linearize` does) zeroes `Omega`, and the Taylor bound above is the correct remainder
+  (the paper's form is not a bound on the remainder: it is linear in the step, the remainder is
+  quadratic). Both are provided; the controllers use the Taylor form.
+* Total disturbance `eta = eta_1 + eta_2` (paper), where `eta_1` bounds `||w||`.
+"""
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import DiscreteModel
+
+
+class Box(NamedTuple):
+    """A finite box of states and inputs: `x_lower, x_upper: (nx,)`, `u_lower, u_upper: (nu,)`."""
+
+    x_lower: jax.Array
+    x_upper: jax.Array
+    u_lower: jax.Array
+    u_upper: jax.Array
+
+
+class SampledBound(NamedTuple):
+    """`value = (1 + margin) * sampled_max`; `samples` is the number of points evaluated."""
+
+    value: jax.Array
+    sampled_max: jax.Array
+    margin: float
+    samples: int
+
+
+def check_box(box: Box) -> Box:
+    """Validate a `Box` (finite, ordered, matching shapes) in Python; returns it as arrays."""
+    box = Box(*(jnp.asarray(v) for v in box))
+    for name in ("x", "u"):
+        lo, hi = getattr(box, f"{name}_lower"), getattr(box, f"{name}_upper")
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise ValueError(f"box.{name}_lower and box.{name}_upper must be 1-D of equal length")
+        if not (bool(jnp.all(jnp.isfinite(lo))) and bool(jnp.all(jnp.isfinite(hi)))):
+            raise ValueError(
+                f"box.{name}_lower/upper must be finite (give a sampling range for unbounded "
+                f"coordinates), got {lo} / {hi}"
+            )
+        if bool(jnp.any(lo > hi)):
+            raise ValueError(f"box.{name}_lower must be <= box.{name}_upper, got {lo} > {hi}")
+    return box
+
+
+def sample_box(key: jax.Array, box: Box, n: int) -> tuple[jax.Array, jax.Array]:
+    """`n` uniform points of the box: `xs: (n, nx)`, `us: (n, nu)`."""
+    kx, ku = jax.random.split(key)
+    xs = jax.random.uniform(kx, (n, box.x_lower.size), minval=box.x_lower, maxval=box.x_upper)
+    us = jax.random.uniform(ku, (n, box.u_lower.size), minval=box.u_lower, maxval=box.u_upper)
+    return xs, us
+
+
+def hessian_norm(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any) -> jax.Array:
+    """`sqrt(sum_i ||d^2 F_i / dz^2||_2^2)` at `(x, u)`, a scalar."""
+    nx = x.shape[0]
+
+    def Fz(z):
+        return F(z[:nx], z[nx:], params)
+
+    H = jax.hessian(Fz)(jnp.concatenate([x, u]))  # (nx, nz, nz)
+    H = 0.5 * (H + jnp.swapaxes(H, -1, -2))
+    spectral = jnp.max(jnp.abs(jnp.linalg.eigvalsh(H)), axis=-1)  # (nx,): ||H_i||_2
+    return jnp.sqrt(jnp.sum(spectral**2))
+
+
+def jacobian_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any):
+    """`(||dF/dx||_2, ||dF/du||_2)` at `(x, u)`."""
+    A, B = jax.jacfwd(F, argnums=(0, 1))(x, u, params)
+    return jnp.linalg.norm(A, ord=2), jnp.linalg.norm(B, ord=2)
+
+
+def _evaluation_points(key, box, samples):
+    xs, us = sample_box(key, box, samples)
+    z_lo = jnp.concatenate([box.x_lower, box.u_lower])
+    z_hi = jnp.concatenate([box.x_upper, box.u_upper])
+    nz = z_lo.size
+    extra = [0.5 * (z_lo + z_hi)]
+    if nz <= 12:  # all vertices of small boxes
+        bits = (jnp.arange(2**nz)[:, None] >> jnp.arange(nz)) & 1
+        extra.append(jnp.where(bits == 1, z_hi, z_lo))
+    zs = jnp.concatenate([jnp.atleast_2d(e) for e in extra])
+    nx = box.x_lower.size
+    return jnp.concatenate([xs, zs[:, :nx]]), jnp.concatenate([us, zs[:, nx:]])
+
+
+def hessian_bound(
+    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    margin: float = 0.1,
+) -> SampledBound:
+    """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
+    box = check_box(box)
+    _check_sampling(samples, margin)
+    xs, us = _evaluation_points(key, box, samples)
+    values = jax.vmap(hessian_norm, in_axes=(None, 0, 0, None))(F, xs, us, params)
+    top = jnp.max(values)
+    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+
+
+def lipschitz_constants(
+    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    margin: float = 0.1,
+) -> tuple[SampledBound, SampledBound]:
+    """Estimate `(l1, l2)` of Assumption 2 over `box`."""
+    box = check_box(box)
+    _check_sampling(samples, margin)
+    xs, us = _evaluation_points(key, box, samples)
+    lx, lu = jax.vmap(jacobian_norms, in_axes=(None, 0, 0, None))(F, xs, us, params)
+    n = int(xs.shape[0])
+    return (
+        SampledBound((1.0 + margin) * jnp.max(lx), jnp.max(lx), margin, n),
+        SampledBound((1.0 + margin) * jnp.max(lu), jnp.max(lu), margin, n),
+    )
+
+
+def mismatch_bound(
+    F_true: DiscreteModel, F_model: DiscreteModel, params: Any, box: Box, key: jax.Array,
+    samples: int = 20_000, margin: float = 0.1,
+) -> SampledBound:
+    """Estimate `sup ||F_true - F_model||` over `box` (plant versus nominal model)."""
+    box = check_box(box)
+    _check_sampling(samples, margin)
+    xs, us = _evaluation_points(key, box, samples)
+    gap = jax.vmap(lambda x, u: jnp.linalg.norm(F_true(x, u, params) - F_model(x, u, params)))(
+        xs, us
+    )
+    top = jnp.max(gap)
+    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+
+
+def taylor_remainder_bound(eta_H, dx, du):
+    """`1/2 eta_H (dx^2 + du^2)`: the remainder bound for steps `||x - xbar|| <= dx`, `||u -
+    ubar|| <= du` around the linearization point."""
+    return 0.5 * eta_H * (dx**2 + du**2)
+
+
+def paper_linearization_bound(omega_norm, eta_H, l1, l2, dx, du):
+    """The paper's eq. (linearbound): `||Omega|| + eta_H (l1 dx + l2 du)`."""
+    return omega_norm + eta_H * (l1 * dx + l2 * du)
+
+
+def total_disturbance(eta_1, eta_2):
+    """`eta = eta_1 + eta_2`: process disturbance plus linearization error."""
+    return eta_1 + eta_2
+
+
+def _check_sampling(samples, margin):
+    if not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be a positive int, got {samples!r}")
+    if not margin >= 0:
+        raise ValueError(f"margin must be >= 0, got {margin!r}")

@@ -1,0 +1,45 @@
+"""Affine models of a discrete model `F` at a point and along a trajectory.
+
+At `(xbar, ubar)`:  F(x, u) ~= A x + B u + c,  A = dF/dx, B = dF/du, c = F(xbar, ubar) - A xbar
+- B ubar. The paper writes the affine part as its expansion error Omega; keeping `c` in the model
+removes that term from the error budget (see `bounds.py`).
+"""
+
+from typing import Any, NamedTuple
+
+import jax
+
+from .dynamics import DiscreteModel
+
+
+class AffineModel(NamedTuple):
+    """`x+ = A x + B u + c`. Shapes `A: (..., nx, nx)`, `B: (..., nx, nu)`, `c: (..., nx)`."""
+
+    A: jax.Array
+    B: jax.Array
+    c: jax.Array
+
+
+def linearize(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any) -> AffineModel:
+    """Jacobians of `F` at `x: (nx,)`, `u: (nu,)` by forward-mode AD, with the affine term."""
+    A, B = jax.jacfwd(F, argnums=(0, 1))(x, u, params)
+    c = F(x, u, params) - A @ x - B @ u
+    return AffineModel(A, B, c)
+
+
+def linearize_trajectory(
+    F: DiscreteModel, xs: jax.Array, us: jax.Array, params: Any
+) -> AffineModel:
+    """Stage-wise affine models along `xs: (N, nx)`, `us: (N, nu)`; leaves have a leading `N`."""
+    return jax.vmap(linearize, in_axes=(None, 0, 0, None))(F, xs, us, params)
+
+
+def rollout(F: DiscreteModel, x0: jax.Array, us: jax.Array, params: Any) -> jax.Array:
+    """States `(N + 1, nx)` of `F` from `x0` under inputs `us: (N, nu)` (row 0 is `x0`)."""
+
+    def body(x, u):
+        x_next = F(x, u, params)
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(body, x0, us)
+    return jax.numpy.concatenate([x0[None], xs])

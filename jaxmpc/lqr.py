@@ -1,0 +1,139 @@
+"""Discrete-time LQR: the algebraic Riccati equation (DARE) in JAX, with a status.
+
+    P = A'PA - A'PB (R + B'PB)^{-1} B'PA + Q,     K = -(R + B'PB)^{-1} B'PA,
+
+so `u = K x` and the closed loop is `A + B K` (the paper's sign convention). Solved by the
+structure-preserving doubling algorithm (SDA; Chu, Fan, Lin 2005): quadratic convergence,
+only matrix products and `nx x nx` solves, so it runs under `jit`, `vmap` and on GPUs.
+
+A system with an uncontrollable mode on or outside the unit circle has no stabilizing solution;
+the iteration then diverges and the status says so, with `P` and `K` set to NaN-free zeros
+(scipy's `solve_discrete_are` silently returns a non-solution there). The paper's 5-state arm is
+such a system: `reduced_lqr` solves the DARE on a controllable coordinate subspace and lifts it.
+"""
+
+import enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class RiccatiStatus(enum.IntEnum):
+    SOLVED = 0
+    NOT_CONVERGED = 1
+    NOT_STABILIZABLE = 2
+    NUMERICAL_ERROR = 3
+
+
+class RiccatiSolution(NamedTuple):
+    """`P: (nx, nx)`, `K: (nu, nx)`, `status` (a `RiccatiStatus`), relative `residual`,
+    `closed_loop_norm = ||(A + B K)^(2^12)||_2` (below 1 means stabilizing)."""
+
+    P: jax.Array
+    K: jax.Array
+    status: jax.Array
+    residual: jax.Array
+    closed_loop_norm: jax.Array
+
+
+def solve_dare(
+    A: jax.Array, B: jax.Array, Q: jax.Array, R: jax.Array, max_iter: int = 60, tol: float = None
+) -> RiccatiSolution:
+    """Stabilizing solution of the DARE for `A: (nx, nx)`, `B: (nx, nu)`, `Q >= 0`, `R > 0`."""
+    A, B, Q, R = (jnp.asarray(v) for v in (A, B, Q, R))
+    nx = _check_square("A", A)
+    if B.ndim != 2 or B.shape[0] != nx:
+        raise ValueError(f"B must have shape ({nx}, nu), got {B.shape}")
+    nu = B.shape[1]
+    if Q.shape != (nx, nx):
+        raise ValueError(f"Q must have shape ({nx}, {nx}), got {Q.shape}")
+    if R.shape != (nu, nu):
+        raise ValueError(f"R must have shape ({nu}, {nu}), got {R.shape}")
+    dtype = jnp.result_type(A, B, Q, R, jnp.float32)
+    A, B, Q, R = (v.astype(dtype) for v in (A, B, Q, R))
+    eps = jnp.finfo(dtype).eps
+    tol = float(100 * eps) if tol is None else tol
+    eye = jnp.eye(nx, dtype=dtype)
+
+    G0 = B @ jnp.linalg.solve(R, B.T)
+
+    def cond(carry):
+        k, _, _, _, change = carry
+        return (k < max_iter) & (change > tol) & jnp.isfinite(change)
+
+    def body(carry):
+        k, Ak, Gk, Hk, _ = carry
+        W = eye + Gk @ Hk
+        WinvA = jnp.linalg.solve(W, Ak)
+        WinvG = jnp.linalg.solve(W, Gk)
+        A_next = Ak @ WinvA
+        G_next = Gk + Ak @ WinvG @ Ak.T
+        H_next = Hk + Ak.T @ Hk @ WinvA
+        G_next, H_next = _sym(G_next), _sym(H_next)
+        change = jnp.max(jnp.abs(H_next - Hk)) / (1.0 + jnp.max(jnp.abs(H_next)))
+        return k + 1, A_next, G_next, H_next, change
+
+    init = (0, A, _sym(G0), _sym(Q), jnp.asarray(jnp.finfo(dtype).max, dtype))
+    iterations, _, _, P, change = jax.lax.while_loop(cond, body, init)
+
+    S = R + B.T @ P @ B
+    K = -jnp.linalg.solve(S, B.T @ P @ A)
+    lhs = A.T @ P @ A + A.T @ P @ B @ K + Q
+    residual = jnp.max(jnp.abs(lhs - P)) / (1.0 + jnp.max(jnp.abs(P)))
+    closed_loop_norm = _power_norm(A + B @ K, squarings=12)
+
+    finite = jnp.all(jnp.isfinite(P)) & jnp.all(jnp.isfinite(K))
+    converged = change <= tol
+    status = jnp.where(
+        ~finite,
+        RiccatiStatus.NUMERICAL_ERROR,
+        jnp.where(
+            ~converged,
+            jnp.where(iterations >= max_iter, RiccatiStatus.NOT_STABILIZABLE, RiccatiStatus.NOT_CONVERGED),
+            jnp.where(
+                (closed_loop_norm < 1.0) & (residual < 1e3 * tol),
+                RiccatiStatus.SOLVED,
+                RiccatiStatus.NOT_STABILIZABLE,
+            ),
+        ),
+    ).astype(jnp.int32)
+    ok = status == RiccatiStatus.SOLVED
+    P = jnp.where(ok, P, jnp.zeros_like(P))
+    K = jnp.where(ok, K, jnp.zeros_like(K))
+    return RiccatiSolution(P, K, status, residual, closed_loop_norm)
+
+
+def reduced_lqr(A, B, Q, R, T, S, max_iter: int = 60) -> RiccatiSolution:
+    """LQR on the coordinates `r = S x` of a controllable subspace, lifted back to `x`.
+
+    `T: (nx, nr)` spans the subspace (`x ~= T r`), `S: (nr, nx)` is a left inverse (`S T = I`).
+    The reduced problem is `A_r = S A T`, `B_r = S B`, `Q_r = T' Q T`; the lifted terminal
+    weight is `P = S' P_r S` (positive semi-definite) and the gain `K = K_r S`. Residual and
+    closed-loop norm are those of the reduced problem.
+    """
+    A, B, Q, R, T, S = (jnp.asarray(v) for v in (A, B, Q, R, T, S))
+    if T.ndim != 2 or S.shape != (T.shape[1], T.shape[0]):
+        raise ValueError(f"T must be (nx, nr) and S (nr, nx); got T {T.shape}, S {S.shape}")
+    reduced = solve_dare(S @ A @ T, S @ B, T.T @ Q @ T, R, max_iter=max_iter)
+    return reduced._replace(P=S.T @ reduced.P @ S, K=reduced.K @ S)
+
+
+def _power_norm(M, squarings):
+    def body(_, X):
+        X = X @ X
+        scale = jnp.maximum(jnp.max(jnp.abs(X)), 1e-30)
+        # Keep the magnitude without overflow: once it is clearly above 1 it stays "unstable".
+        return jnp.where(scale > 1e10, X / scale * 1e10, X)
+
+    return jnp.linalg.norm(jax.lax.fori_loop(0, squarings, body, M), ord=2)
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)
+
+
+def _check_square(name, M):
+    if M.ndim != 2 or M.shape[0] != M.shape[1]:
+        raise ValueError(f"{name} must be a square matrix, got shape {M.shape}")
+    return M.shape[0]

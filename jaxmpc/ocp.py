@@ -1,0 +1,141 @@
+"""The linear-quadratic OCP over a horizon and its condensed QP.
+
+Stages `k = 0..N-1`, model `x_{k+1} = A_k x_k + B_k u_k + c_k`, `x_0` given,
+
+    J = sum_{k<N} ||x_k - xr_k||_Q^2 + ||u_k - ur_k||_R^2 + ||x_N - xr_N||_P^2,
+    x_lower_k <= x_k <= x_upper_k (k = 1..N, on the rows `state_rows`),
+    u_lower_k <= u_k <= u_upper_k.
+
+Condensing eliminates the states: `X = X_free + S U` with `X = (x_1..x_N)`, `U = (u_0..u_{N-1})`
+and `S[k, j] = A_{k}...A_{j+1} B_j`. Then `J = 1/2 U'HU + g'U + const` with
+`H = 2 (S' W S + Rbar)`, `g = 2 (S' W (X_free - Xr) - Rbar Ur)` (`W = diag(Q..Q, P)`), and
+the state bounds become the rows `x_lower - X_free <= S U <= x_upper - X_free`: in the arm's
+joint coordinates these rows are cumulative sums of the inputs.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .linearize import AffineModel
+from .qp import QP
+
+
+class LQOCP(NamedTuple):
+    """One LQ OCP (a pytree). Shapes: `model` leaves `(N, ...)`, `Q, P: (nx, nx)`,
+    `R: (nu, nu)`, `x0: (nx,)`, `x_ref: (N + 1, nx)`, `u_ref: (N, nu)`,
+    `x_lower, x_upper: (N, nx)` (bounds of `x_1..x_N`), `u_lower, u_upper: (N, nu)`."""
+
+    model: AffineModel
+    Q: jax.Array
+    R: jax.Array
+    P: jax.Array
+    x0: jax.Array
+    x_ref: jax.Array
+    u_ref: jax.Array
+    x_lower: jax.Array
+    x_upper: jax.Array
+    u_lower: jax.Array
+    u_upper: jax.Array
+
+
+class Prediction(NamedTuple):
+    """`xs: (N + 1, nx)` (row 0 is `x0`) and `us: (N, nu)`."""
+
+    xs: jax.Array
+    us: jax.Array
+
+
+def check_ocp(ocp: LQOCP) -> None:
+    """Raise `ValueError` naming the field whose shape does not fit the others."""
+    A, B, c = ocp.model
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise ValueError(f"model.A must have shape (N, nx, nx), got {A.shape}")
+    N, nx, _ = A.shape
+    if B.ndim != 3 or B.shape[:2] != (N, nx):
+        raise ValueError(f"model.B must have shape ({N}, {nx}, nu), got {B.shape}")
+    nu = B.shape[2]
+    expected = {
+        "model.c": (c, (N, nx)),
+        "Q": (ocp.Q, (nx, nx)),
+        "R": (ocp.R, (nu, nu)),
+        "P": (ocp.P, (nx, nx)),
+        "x0": (ocp.x0, (nx,)),
+        "x_ref": (ocp.x_ref, (N + 1, nx)),
+        "u_ref": (ocp.u_ref, (N, nu)),
+        "x_lower": (ocp.x_lower, (N, nx)),
+        "x_upper": (ocp.x_upper, (N, nx)),
+        "u_lower": (ocp.u_lower, (N, nu)),
+        "u_upper": (ocp.u_upper, (N, nu)),
+    }
+    for name, (value, shape) in expected.items():
+        if jnp.shape(value) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {jnp.shape(value)}")
+
+
+def prediction_matrices(model: AffineModel, x0: jax.Array):
+    """`X_free: (N, nx)` (the states under zero input) and `S: (N, nx, N, nu)`."""
+    A, B, c = model
+    N, nx, nu = B.shape
+
+    def body(carry, inputs):
+        x_free, cols = carry  # cols: (N, nx, nu), slot j holds A_{k-1}..A_{j+1} B_j
+        k, Ak, Bk, ck = inputs
+        x_free = Ak @ x_free + ck
+        cols = jnp.einsum("ij,sjk->sik", Ak, cols).at[k].set(Bk)
+        return (x_free, cols), (x_free, cols)
+
+    init = (x0, jnp.zeros((N, nx, nu), B.dtype))
+    _, (X_free, S_rows) = jax.lax.scan(body, init, (jnp.arange(N), A, B, c))
+    return X_free, jnp.transpose(S_rows, (0, 2, 1, 3))
+
+
+def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
+    """The condensed QP in `U = vec(u_0..u_{N-1})` (`n = N nu` variables).
+
+    `state_rows` (static) picks the state coordinates whose bounds become rows of `C`
+    (default: all); rows of coordinates that are unbounded can be left out this way.
+    """
+    check_ocp(ocp)
+    A, B, _ = ocp.model
+    N, nx, nu = B.shape
+    rows = tuple(range(nx)) if state_rows is None else tuple(state_rows)
+    X_free, S = prediction_matrices(ocp.model, ocp.x0)
+    S_flat = S.reshape(N * nx, N * nu)
+    W = jnp.broadcast_to(ocp.Q, (N, nx, nx)).at[N - 1].set(ocp.P)
+    WS = jnp.einsum("kij,kjm->kim", W, S.reshape(N, nx, N * nu)).reshape(N * nx, N * nu)
+    Rbar_U = (ocp.u_ref @ ocp.R.T).reshape(-1)
+    H = 2.0 * (S_flat.T @ WS + jnp.kron(jnp.eye(N, dtype=B.dtype), ocp.R))
+    H = 0.5 * (H + H.T)
+    dx = (X_free - ocp.x_ref[1:]).reshape(-1)
+    g = 2.0 * (WS.T @ dx - Rbar_U)
+    idx = jnp.asarray(rows)
+    C = S[:, idx].reshape(N * len(rows), N * nu)
+    l = (ocp.x_lower[:, idx] - X_free[:, idx]).reshape(-1)
+    u = (ocp.x_upper[:, idx] - X_free[:, idx]).reshape(-1)
+    return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
+
+
+def expand(ocp: LQOCP, z: jax.Array) -> Prediction:
+    """Predicted states and inputs of the plan `z: (N nu,)` through the OCP's model."""
+    A, B, _ = ocp.model
+    N, nx, nu = B.shape
+    us = z.reshape(N, nu)
+
+    def body(x, inputs):
+        Ak, Bk, ck, uk = inputs
+        x_next = Ak @ x + Bk @ uk + ck
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(body, ocp.x0, (A, B, ocp.model.c, us))
+    return Prediction(jnp.concatenate([ocp.x0[None], xs]), us)
+
+
+def cost(ocp: LQOCP, prediction: Prediction) -> jax.Array:
+    """The OCP objective `J` of a prediction (states need not come from the model)."""
+    dx = prediction.xs - ocp.x_ref
+    du = prediction.us - ocp.u_ref
+    stage = jnp.einsum("ki,ij,kj->", dx[:-1], ocp.Q, dx[:-1])
+    stage += jnp.einsum("ki,ij,kj->", du, ocp.R, du)
+    return stage + dx[-1] @ ocp.P @ dx[-1]

@@ -1,0 +1,124 @@
+"""Error tubes: how far the real state can drift from the nominal prediction.
+
+Error dynamics along a nominal trajectory: `e_{k+1} = Acl_k e_k + d_k`, `||d_k||_2 <= eta`,
+`e_0 = 0`, where `Acl_k = A_k + B_k K` (ancillary feedback) or `A_k` (open loop) and `eta`
+collects the disturbance, the plant/model mismatch and the linearization remainder. With
+`Phi(k, s) = Acl_{k-1} ... Acl_s`,  `e_k = sum_{s<k} Phi(k, s+1) d_s`.
+
+* `paper_radius`: the paper's `(lam^m - 1) / (lam - 1) eta` with `lam = max |eig A|`. It is
+  exact for `A = lam I` but NOT a bound in general: for non-normal `A`, `||A^i||` can exceed
+  `lam^i` (the arm's Euler model has all eigenvalues 1 yet `||A^i||` grows with `i`).
+* `norm_radius`: `r_k = eta sum_{s<k} ||Phi(k, s+1)||_2`, a certified bound for any `A_k`.
+* `support_tightening`: for a direction `d`, the exact worst case `sup d' e_k =
+  eta sum_s ||Phi(k, s+1)' d||_2` (support function of a sum of ellipsoids). With `d` a unit
+  coordinate vector it tightens a box constraint exactly; with `d` a row of `K` it tightens the
+  inputs (`U (-) K X_e`). It is never larger than `||d|| r_k`.
+* `certified_tube`: closes the loop on the linearization remainder. The remainder over a tube
+  of radius `r` is at most `1/2 eta_H r^2 (1 + ||K||^2)`, which enlarges `eta`; the fixed point
+  is found by a few monotone iterations.
+* `terminal_radius`: the largest `eps` with `K x` inside the input box on `{x : ||x||_P <= eps}`.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Tube(NamedTuple):
+    """`radius: (L + 1,)` certified radii at steps `0..L`; `eta`: the per-step bound used."""
+
+    radius: jax.Array
+    eta: jax.Array
+
+
+def paper_radius(lam, eta, m):
+    """`(lam^m - 1) / (lam - 1) * eta`, with its limit `m eta` at `lam = 1`. `m` may be an
+    array of step counts."""
+    lam, eta, m = jnp.asarray(lam), jnp.asarray(eta), jnp.asarray(m)
+    dtype = jnp.result_type(lam, eta, jnp.float32)
+    lam, eta, m = lam.astype(dtype), eta.astype(dtype), m.astype(dtype)
+    near_one = jnp.abs(lam - 1.0) < 1e-4
+    safe = jnp.where(near_one, 2.0, lam)
+    geometric = (safe**m - 1.0) / (safe - 1.0)
+    d = lam - 1.0  # second-order expansion of the geometric sum around lam = 1
+    series = m + 0.5 * m * (m - 1.0) * d + m * (m - 1.0) * (m - 2.0) / 6.0 * d**2
+    return jnp.where(near_one, series, geometric) * eta
+
+
+def spectral_radius(A):
+    """`max |eig(A)|` of `A: (n, n)`."""
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
+
+
+def transition_stack(Acl: jax.Array) -> jax.Array:
+    """`Phi: (L + 1, L, n, n)` with `Phi[k, s] = Phi(k, s + 1)` for `s < k`, zero otherwise,
+    from `Acl: (L, n, n)`."""
+    L, n, _ = Acl.shape
+    eye = jnp.eye(n, dtype=Acl.dtype)
+
+    def body(stack, inputs):
+        k, A = inputs
+        stack = jnp.einsum("ij,sjk->sik", A, stack)
+        stack = stack.at[k].set(eye)
+        return stack, stack
+
+    zero = jnp.zeros((L, n, n), Acl.dtype)
+    # Step k turns Phi(k, .) into Phi(k + 1, .): multiply by Acl_k, then Phi(k + 1, k + 1) = I.
+    # Acl_0 only ever multiplies e_0 = 0, so step 0 multiplies by I.
+    left = jnp.concatenate([eye[None], Acl[1:]])
+    _, stacks = jax.lax.scan(body, zero, (jnp.arange(L), left))
+    return jnp.concatenate([zero[None], stacks])
+
+
+def norm_radius(Acl: jax.Array, eta) -> jax.Array:
+    """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||Phi(k, s+1)||_2`, `r_0 = 0`."""
+    stack = transition_stack(Acl)
+    norms = jnp.linalg.norm(stack, ord=2, axis=(-2, -1))
+    return eta * jnp.sum(norms, axis=-1)
+
+
+def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
+    """`h: (L + 1, r)`, `h[k, j] = sup d_j' e_k = eta sum_s ||Phi(k, s+1)' d_j||_2` for
+    `directions: (r, n)` (rows `d_j`)."""
+    stack = transition_stack(Acl)
+    rows = jnp.einsum("jn,ksnm->ksjm", directions, stack)
+    return eta * jnp.sum(jnp.linalg.norm(rows, axis=-1), axis=1)
+
+
+def certified_tube(
+    Acl: jax.Array, eta_w, eta_H, K_norm, iterations: int = 4
+) -> Tube:
+    """Radii `(L + 1,)` that also cover the linearization remainder.
+
+    `eta_w` bounds disturbance plus model mismatch per step; the remainder of the error
+    dynamics at radius `r` is at most `1/2 eta_H (1 + ||K||^2) r^2`. Starting from `eta_w`,
+    each iteration recomputes the radii with `eta = eta_w + 1/2 eta_H (1 + ||K||^2) r_max^2`;
+    the sequence is nondecreasing, and its last value is returned with `eta`. If it has not
+    settled (remainder too large for a fixed point), the next iterate's `eta` exceeds the one
+    used, which `Tube.eta` exposes to the caller through `tube_is_consistent`.
+    """
+    gain = 0.5 * eta_H * (1.0 + K_norm**2)
+    eta = jnp.asarray(eta_w, Acl.dtype)
+    unit = norm_radius(Acl, 1.0)
+    for _ in range(iterations):
+        r_max = eta * jnp.max(unit)
+        eta = eta_w + gain * r_max**2
+    return Tube(eta * unit, eta)
+
+
+def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-6):
+    """True where the remainder at the tube's own radius fits inside `tube.eta`."""
+    r_max = jnp.max(tube.radius)
+    needed = eta_w + 0.5 * eta_H * (1.0 + K_norm**2) * r_max**2
+    return needed <= tube.eta * (1.0 + rtol)
+
+
+def terminal_radius(P_reduced: jax.Array, K_reduced: jax.Array, u_bound: jax.Array):
+    """Largest `eps` with `|K_r r|_i <= u_bound_i` on `{r : r' P_r r <= eps^2}` (`P_r > 0`).
+
+    `sup_{r' P r <= eps^2} k_i' r = eps sqrt(k_i' P^{-1} k_i)`.
+    """
+    Pinv_k = jnp.linalg.solve(P_reduced, K_reduced.T)  # (nr, nu)
+    spread = jnp.sqrt(jnp.sum(K_reduced.T * Pinv_k, axis=0))
+    return jnp.min(u_bound / spread)
