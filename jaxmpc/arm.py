@@ -135,36 +135,31 @@ def feasible_inverse_kinematics(
 ) -> np.ndarray:
     """Angles `(3,)` inside the joint bounds reaching `position`, closest to `near` if given.
 
-    Scans the last link's angle over its bounds (both elbow branches) and keeps the
-    solutions inside the box; raises `ValueError` if there is none.
+    Scans the last link's angle over its bounds (`grid` values, both elbow branches, in
+    numpy) and keeps the solutions inside the box; raises `ValueError` if there is none.
+    Without `near`, returns the solution with the last angle mid-range.
     """
     lo, hi = limits.x_lower[2:], limits.x_upper[2:]
-    best, best_score = None, np.inf
-    for last in np.linspace(lo[2], hi[2], grid):
-        for elbow in (1, -1):
-            try:
-                theta = inverse_kinematics(position, float(last), params, elbow)
-            except ValueError:
-                continue
-            theta = _wrap_into(theta, lo, hi)
-            if np.all(theta >= lo - 1e-12) and np.all(theta <= hi + 1e-12):
-                score = 0.0 if near is None else float(np.sum((theta - np.asarray(near)) ** 2))
-                if score < best_score:
-                    best, best_score = theta, score
-                if near is None:
-                    return best
-    if best is None:
-        raise ValueError(f"position {position!r} has no joint solution inside the joint bounds")
-    return best
-
-
-def _wrap_into(theta, lo, hi):
-    """Shift each angle by a multiple of 2 pi into `[lo, hi]` where possible."""
-    out = np.array(theta, dtype=float)
-    for i in range(out.size):
-        k = math.ceil((lo[i] - out[i]) / (2 * math.pi) - 1e-12)
-        out[i] += 2 * math.pi * k
-    return out
+    l1, l2, l3 = (float(v) for v in np.asarray(params.lengths))
+    px, py = (float(v) for v in np.asarray(position))
+    last = np.linspace(lo[2], hi[2], grid)
+    wx, wy = px - l3 * np.cos(last), py - l3 * np.sin(last)
+    cos_rel = (wx**2 + wy**2 - l1**2 - l2**2) / (2.0 * l1 * l2)
+    reachable = np.abs(cos_rel) <= 1.0
+    candidates = []
+    for elbow in (1.0, -1.0):
+        rel = elbow * np.arccos(np.clip(cos_rel, -1.0, 1.0))
+        th1 = np.arctan2(wy, wx) - np.arctan2(l2 * np.sin(rel), l1 + l2 * np.cos(rel))
+        theta = np.stack([th1, th1 + rel, last], axis=1)
+        theta += 2 * np.pi * np.ceil((lo - theta) / (2 * np.pi) - 1e-12)
+        inside = reachable & np.all((theta >= lo - 1e-12) & (theta <= hi + 1e-12), axis=1)
+        candidates.append(theta[inside])
+    theta = np.concatenate(candidates)
+    if theta.shape[0] == 0:
+        raise ValueError(f"position {tuple(position)!r} has no joint solution inside the bounds")
+    anchor = np.array([np.nan, np.nan, 0.5 * (lo[2] + hi[2])]) if near is None else near
+    score = np.nansum((theta - np.asarray(anchor, dtype=float)) ** 2, axis=1)
+    return theta[np.argmin(score)]
 
 
 def arm_hessian_bound(params: ArmParams, u_max: float, delta: float) -> float:
@@ -185,3 +180,22 @@ def arm_box(limits: ArmLimits, params: ArmParams) -> "tuple[np.ndarray, ...]":
     x_lower = np.where(np.isfinite(limits.x_lower), limits.x_lower, -reach)
     x_upper = np.where(np.isfinite(limits.x_upper), limits.x_upper, reach)
     return x_lower, x_upper, limits.u_lower, limits.u_upper
+
+
+def joint_space_lqr(theta: jax.Array, params: ArmParams, Q, R, delta: float):
+    """Terminal weight and gain of the arm, from the DARE in joint coordinates.
+
+    The 5-state linearization has two uncontrollable modes with eigenvalue 1 (the position is
+    a function of the angles), so the full DARE has no stabilizing solution. In joint
+    coordinates the arm is exactly `th+ = th + delta u`; with `x - x_ref ~= T (th - th_ref)`,
+    `T = [J(theta); I]`, the reduced weight is `T' Q T`. Lifted with `S = [0 I]`: `P = S' P_r S`
+    (it weighs the angles only) and `K = K_r S` (`u = K (x - x_ref)` acts on the angles).
+    Returns a `lqr.RiccatiSolution` with `P: (5, 5)`, `K: (3, 5)`.
+    """
+    from .lqr import reduced_lqr
+
+    dtype = jnp.result_type(theta, jnp.float32)
+    eye3 = jnp.eye(NU, dtype=dtype)
+    T = jnp.concatenate([position_jacobian(theta, params), eye3]).astype(dtype)
+    S = jnp.concatenate([jnp.zeros((NU, 2), dtype), eye3], axis=1)
+    return reduced_lqr(jnp.eye(NX, dtype=dtype), delta * T, Q, R, T, S)

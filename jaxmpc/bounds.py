@@ -111,7 +111,9 @@ def hessian_bound(
     box = check_box(box)
     _check_sampling(samples, margin)
     xs, us = _evaluation_points(key, box, samples)
-    values = jax.vmap(hessian_norm, in_axes=(None, 0, 0, None))(F, xs, us, params)
+    values = jax.jit(jax.vmap(lambda x, u, p: hessian_norm(F, x, u, p), (0, 0, None)))(
+        xs, us, params
+    )
     top = jnp.max(values)
     return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
 
@@ -124,7 +126,9 @@ def lipschitz_constants(
     box = check_box(box)
     _check_sampling(samples, margin)
     xs, us = _evaluation_points(key, box, samples)
-    lx, lu = jax.vmap(jacobian_norms, in_axes=(None, 0, 0, None))(F, xs, us, params)
+    lx, lu = jax.jit(jax.vmap(lambda x, u, p: jacobian_norms(F, x, u, p), (0, 0, None)))(
+        xs, us, params
+    )
     n = int(xs.shape[0])
     return (
         SampledBound((1.0 + margin) * jnp.max(lx), jnp.max(lx), margin, n),
@@ -140,9 +144,9 @@ def mismatch_bound(
     box = check_box(box)
     _check_sampling(samples, margin)
     xs, us = _evaluation_points(key, box, samples)
-    gap = jax.vmap(lambda x, u: jnp.linalg.norm(F_true(x, u, params) - F_model(x, u, params)))(
-        xs, us
-    )
+    gap = jax.jit(
+        jax.vmap(lambda x, u, p: jnp.linalg.norm(F_true(x, u, p) - F_model(x, u, p)), (0, 0, None))
+    )(xs, us, params)
     top = jnp.max(gap)
     return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
 

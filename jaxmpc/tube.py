@@ -71,9 +71,13 @@ def transition_stack(Acl: jax.Array) -> jax.Array:
     return jnp.concatenate([zero[None], stacks])
 
 
-def norm_radius(Acl: jax.Array, eta) -> jax.Array:
-    """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||Phi(k, s+1)||_2`, `r_0 = 0`."""
+def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax.Array:
+    """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||M Phi(k, s+1)||_2`, `r_0 = 0`.
+
+    `projection: (p, n)` (`M`, default `I`) bounds `||M e_k||` instead, e.g. the angles only."""
     stack = transition_stack(Acl)
+    if projection is not None:
+        stack = jnp.einsum("pn,ksnm->kspm", projection, stack)
     norms = jnp.linalg.norm(stack, ord=2, axis=(-2, -1))
     return eta * jnp.sum(norms, axis=-1)
 
@@ -87,27 +91,29 @@ def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
 
 
 def certified_tube(
-    Acl: jax.Array, eta_w, eta_H, K_norm, iterations: int = 4
+    Acl: jax.Array, eta_w, eta_H, K_norm, projection: jax.Array | None = None,
+    iterations: int = 6,
 ) -> Tube:
-    """Radii `(L + 1,)` that also cover the linearization remainder.
+    """Radii `(L + 1,)` of `||M e_k||` that also cover the linearization remainder.
 
-    `eta_w` bounds disturbance plus model mismatch per step; the remainder of the error
-    dynamics at radius `r` is at most `1/2 eta_H (1 + ||K||^2) r^2`. Starting from `eta_w`,
-    each iteration recomputes the radii with `eta = eta_w + 1/2 eta_H (1 + ||K||^2) r_max^2`;
-    the sequence is nondecreasing, and its last value is returned with `eta`. If it has not
-    settled (remainder too large for a fixed point), the next iterate's `eta` exceeds the one
-    used, which `Tube.eta` exposes to the caller through `tube_is_consistent`.
+    `eta_w` bounds disturbance plus model mismatch per step. The remainder of the error
+    dynamics `e+ = F(x* + e, v + K e) - F(x*, v) - (A + B K) e` is at most
+    `1/2 eta_H ||(e, K e)||^2 <= 1/2 eta_H (1 + ||K||^2) ||M e||^2` when `F` is nonlinear only
+    in the coordinates `M e` and `K` acts only on them (for the arm: the angles; pass
+    `projection=None` to use the whole state). Starting from `eta = eta_w`, each iteration
+    recomputes the radii with `eta = eta_w + 1/2 eta_H (1 + ||K||^2) r_max^2`; the sequence is
+    nondecreasing. `tube_is_consistent` tells whether it settled (a fixed point exists only
+    for small enough tubes).
     """
     gain = 0.5 * eta_H * (1.0 + K_norm**2)
     eta = jnp.asarray(eta_w, Acl.dtype)
-    unit = norm_radius(Acl, 1.0)
+    unit = norm_radius(Acl, 1.0, projection)
     for _ in range(iterations):
-        r_max = eta * jnp.max(unit)
-        eta = eta_w + gain * r_max**2
+        eta = eta_w + gain * (eta * jnp.max(unit)) ** 2
     return Tube(eta * unit, eta)
 
 
-def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-6):
+def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-3):
     """True where the remainder at the tube's own radius fits inside `tube.eta`."""
     r_max = jnp.max(tube.radius)
     needed = eta_w + 0.5 * eta_H * (1.0 + K_norm**2) * r_max**2

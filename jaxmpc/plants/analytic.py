@@ -1,0 +1,24 @@
+"""The analytic arm as a `Plant`: the exact sampled kinematics plus an additive disturbance.
+
+`step(x, u, w, params) = arm.exact_step(x, u) + w`, with `w: (5,)` added to the whole state
+(the paper's `x(t+1) = f(x(t), u(t)) + w(t)`). The state is the controller's state.
+"""
+
+from ..arm import NU, NX, ArmParams, exact_step, paper_params
+from .base import Plant
+
+
+def analytic_arm_plant(delta: float, params: ArmParams | None = None) -> Plant:
+    """The exact arm at sampling interval `delta` (default parameters: the paper's links)."""
+    exact = exact_step(delta)
+
+    def init(x0, params):
+        return x0
+
+    def step(x, u, w, params):
+        return exact(x, u, params) + w
+
+    def measure(x, params):
+        return x
+
+    return Plant(init, step, measure, paper_params() if params is None else params, NX, NU)

@@ -1,0 +1,164 @@
+"""The paper's two tasks on the planar arm, with its weights, bounds, sampling and horizon.
+
+* Position reaching: from `p = (0, 4)` to `p = (2, 6)`. Both have exact joint solutions in the
+  bounds: `th = (pi - atan 2, pi - atan 1/2, atan 1/3)` (link vectors (-1, 2), (-2, 1), (3, 1))
+  and `th = (pi - atan 2, atan 1/2, atan 3)` ((-1, 2), (2, 1), (1, 3)). The reference is the
+  goal state, held.
+* Trajectory tracking: a quarter circle of radius 1 about (1, 4) from (0, 4) to (1, 5), then
+  the oblique line to (2, 6), traversed at constant speed over `duration` seconds and held at
+  its end. Angles along it come from inverse kinematics, continued from the start solution.
+
+`arm_setup` builds the `MPCSpec` and `MPCParams` for a reference.
+"""
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import arm
+from .bounds import Box, hessian_bound, mismatch_bound
+from .dynamics import euler, rk4
+from .mpc import MPCParams, MPCSpec
+
+START_ANGLES = (math.pi - math.atan(2.0), math.pi - math.atan(0.5), math.atan(1.0 / 3.0))
+GOAL_ANGLES = (math.pi - math.atan(2.0), math.atan(0.5), math.atan(3.0))
+TASKS = ("reaching", "tracking")
+
+
+class Task(NamedTuple):
+    """`x0: (5,)`, `reference: (steps + horizon + 1, 5)` per sample, `path: (K, 2)` for plots."""
+
+    name: str
+    x0: np.ndarray
+    reference: np.ndarray
+    steps: int
+    path: np.ndarray
+
+
+def _state(theta, params):
+    return np.asarray(arm.state_from_angles(jnp.asarray(theta, jnp.float64), params))
+
+
+def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON) -> Task:
+    """Reach (2, 6) from (0, 4) in `steps` samples."""
+    params = arm.paper_params()
+    x0 = _state(START_ANGLES, params)
+    goal = _state(GOAL_ANGLES, params)
+    reference = np.tile(goal, (steps + horizon + 1, 1))
+    return Task("reaching", x0, reference, steps, np.array([x0[:2], goal[:2]]))
+
+
+def tracking_path(s: np.ndarray) -> np.ndarray:
+    """Points `(len(s), 2)` at arc length fraction `s in [0, 1]` of the spliced path."""
+    arc, line = math.pi / 2, math.sqrt(2.0)
+    length = arc * s * (arc + line)
+    on_arc = length <= arc
+    angle = math.pi - np.minimum(length, arc)  # radius 1: arc length = angle swept
+    circle = np.stack([1.0 + np.cos(angle), 4.0 + np.sin(angle)], axis=-1)
+    along = np.clip(length - arc, 0.0, line) / math.sqrt(2.0)
+    oblique = np.stack([1.0 + along, 5.0 + along], axis=-1)
+    return np.where(on_arc[:, None], circle, oblique)
+
+
+def tracking_task(
+    steps: int = 300, horizon: int = arm.PAPER_HORIZON, duration: float = 20.0,
+    delta: float = arm.PAPER_DELTA,
+) -> Task:
+    """Track the quarter circle and oblique line over `duration` s, sampled every `delta`."""
+    params, limits = arm.paper_params(), arm.paper_limits()
+    times = np.arange(steps + horizon + 1) * delta
+    points = tracking_path(np.clip(times / duration, 0.0, 1.0))
+    theta = np.asarray(START_ANGLES)
+    reference = []
+    for point in points:
+        theta = arm.feasible_inverse_kinematics(point, params, limits, near=theta)
+        reference.append(_state(theta, params))
+    reference = np.asarray(reference)
+    return Task("tracking", reference[0], reference, steps, tracking_path(np.linspace(0, 1, 200)))
+
+
+def make_task(name: str, steps: int = 300, horizon: int = arm.PAPER_HORIZON, **kwargs) -> Task:
+    """`reaching_task` or `tracking_task` by name."""
+    if name == "reaching":
+        return reaching_task(steps, horizon)
+    if name == "tracking":
+        return tracking_task(steps, horizon, **kwargs)
+    raise ValueError(f"task must be one of {TASKS}, got {name!r}")
+
+
+class ArmSetup(NamedTuple):
+    spec: MPCSpec
+    params: MPCParams
+    eta_1: float
+    mismatch: float
+    eta_H: float
+
+
+def arm_setup(
+    reference: np.ndarray,
+    eta_1: float = 0.001,
+    horizon: int = arm.PAPER_HORIZON,
+    delta: float = arm.PAPER_DELTA,
+    nominal: str = "rk4",
+    dtype=jnp.float64,
+    bound_samples: int = 20_000,
+    seed: int = 0,
+) -> ArmSetup:
+    """The paper's MPC problem for a reference `(T_ref, 5)`.
+
+    The nominal model is the RK4 (or Euler) discretization of the kinematic model; the plant
+    is `arm.exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` are estimated by
+    `bounds` over the constraint box (10% margin). Float64 needs `jax_enable_x64`.
+    """
+    import jax
+
+    if nominal not in ("rk4", "euler"):
+        raise ValueError(f"nominal must be 'rk4' or 'euler', got {nominal!r}")
+    if not eta_1 >= 0:
+        raise ValueError(f"eta_1 must be >= 0, got {eta_1!r}")
+    reference = np.asarray(reference)
+    if reference.ndim != 2 or reference.shape[1] != arm.NX:
+        raise ValueError(f"reference must have shape (T, {arm.NX}), got {reference.shape}")
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
+    limits = arm.paper_limits()
+    Q, R = arm.paper_weights()
+    model_params = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS, dtype))
+    F = (rk4 if nominal == "rk4" else euler)(arm.vector_field, delta)
+    box = Box(*(jnp.asarray(v, dtype) for v in arm.arm_box(limits, model_params)))
+    key = jax.random.key(seed)
+    eta_H = float(hessian_bound(F, model_params, box, key, bound_samples).value)
+    mismatch = float(
+        mismatch_bound(arm.exact_step(delta), F, model_params, box, key, bound_samples).value
+    )
+
+    def terminal(x_ref, mp, Q, R):
+        return arm.joint_space_lqr(x_ref[2:], mp, Q, R, delta)
+
+    spec = MPCSpec(
+        model=F,
+        horizon=horizon,
+        delta=delta,
+        nx=arm.NX,
+        nu=arm.NU,
+        state_rows=(2, 3, 4),
+        terminal=terminal,
+        nonlinear_rows=(2, 3, 4),
+    )
+    big = 1e6  # the unbounded position rows are not constraint rows (state_rows)
+    as_array = lambda v: jnp.asarray(np.clip(v, -big, big), dtype)  # noqa: E731
+    params = MPCParams(
+        model=model_params,
+        Q=jnp.asarray(Q, dtype),
+        R=jnp.asarray(R, dtype),
+        x_lower=as_array(limits.x_lower),
+        x_upper=as_array(limits.x_upper),
+        u_lower=as_array(limits.u_lower),
+        u_upper=as_array(limits.u_upper),
+        reference=jnp.asarray(reference, dtype),
+        eta_w=jnp.asarray(eta_1 + mismatch, dtype),
+        eta_H=jnp.asarray(eta_H, dtype),
+    )
+    return ArmSetup(spec, params, eta_1, mismatch, eta_H)
