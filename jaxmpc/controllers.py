@@ -38,7 +38,6 @@ from .mpc import (
 from .ocp import Prediction
 from .tube import (
     certified_tube,
-    norm_radius,
     paper_radius,
     spectral_radius,
     support_tightening,
@@ -244,8 +243,8 @@ def tightening(
     ns = selector.shape[0]
     x_tight = zeros_x.at[:, rows].set(h[m + 1 : m + N + 1, :ns])
     u_tight = h[m : m + N, ns:]
-    radius = norm_radius(Acl, tube_bound.eta, selector)[m : m + N + 1]
-    return x_tight, u_tight, radius, settled
+    # The tube's radius bounds the deviation of the nonlinear coordinates (the arm's angles).
+    return x_tight, u_tight, tube_bound.radius[m : m + N + 1], settled
 
 
 def smooth_mpc(spec: MPCSpec, delay: int, tube: str = "certified") -> Controller:

@@ -78,8 +78,15 @@ def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax
     stack = transition_stack(Acl)
     if projection is not None:
         stack = jnp.einsum("pn,ksnm->kspm", projection, stack)
-    norms = jnp.linalg.norm(stack, ord=2, axis=(-2, -1))
-    return eta * jnp.sum(norms, axis=-1)
+    return eta * jnp.sum(spectral_norm(stack), axis=-1)
+
+
+def spectral_norm(M: jax.Array) -> jax.Array:
+    """`||M||_2` over the last two axes, as `sqrt(lambda_max(M M'))` of the smaller Gram matrix
+    (cheaper than an SVD for the small blocks here)."""
+    p, n = M.shape[-2:]
+    gram = M @ jnp.swapaxes(M, -1, -2) if p <= n else jnp.swapaxes(M, -1, -2) @ M
+    return jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(gram)[..., -1], 0.0))
 
 
 def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:

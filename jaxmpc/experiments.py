@@ -1,0 +1,126 @@
+"""The paper's Section V as functions: run a task with the three controllers, time them.
+
+`run_task` builds the problem, jits one closed loop per controller (the reference is a traced
+parameter, so both tasks share the compiled loop), runs it under a seeded disturbance, and
+returns trajectories, metrics and timings. The CLI and the demo are thin over this.
+"""
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import arm
+from .controllers import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
+from .metrics import episode_metrics, time_call
+from .mpc import MPCSpec
+from .plants.analytic import analytic_arm_plant
+from .simulate import Trajectory, sample_disturbance, simulate
+from .tasks import arm_setup, make_task
+
+CONTROLLERS = ("ideal", "time-triggered", "smooth")
+# The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.
+PAPER_DELAYS = {"ideal": 0, "time-triggered": 28, "smooth": 3}
+PAPER_TABLE_I = {
+    "time-triggered": {"single_s": 2.8, "whole_s": 840.0},
+    "ideal": {"single_s": 2.5, "whole_s": 750.0},
+    "smooth": {"single_s": 0.3, "whole_s": 90.0},
+}
+
+
+class Run(NamedTuple):
+    controller: str
+    delay: int
+    trajectory: Trajectory
+    metrics: dict
+    timing: dict
+
+
+def make_controller(name: str, spec: MPCSpec, delay: int | None = None, tube="certified"):
+    """A controller by name; `delay` defaults to the paper's (`PAPER_DELAYS`)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+    delay = PAPER_DELAYS[name] if delay is None else delay
+    if name == "ideal":
+        if delay != 0:
+            raise ValueError(f"the ideal MPC has no delay; got delay={delay!r}")
+        return ideal_mpc(spec)
+    if name == "time-triggered":
+        return time_triggered_mpc(spec, delay)
+    return smooth_mpc(spec, delay, tube)
+
+
+def closed_loop(controller: Controller, plant):
+    """The jitted closed loop `(x0, disturbances, params) -> Trajectory`."""
+    return jax.jit(lambda x0, w, params: simulate(controller, plant, x0, w, params))
+
+
+def run_task(
+    task_name: str,
+    controllers=CONTROLLERS,
+    delays: dict | None = None,
+    tube: str = "certified",
+    steps: int = 300,
+    seed: int = 0,
+    eta_1: float = 0.001,
+    disturbance: str = "uniform_ball",
+    horizon: int = arm.PAPER_HORIZON,
+    repeats: int = 3,
+    loops: dict | None = None,
+    progress=None,
+) -> tuple[list[Run], object, object]:
+    """Run `task_name` with each controller; returns `(runs, task, setup)`.
+
+    `loops` caches compiled closed loops across calls (keyed by controller name and delay).
+    `progress(message)` is called before each controller.
+    """
+    delays = {**PAPER_DELAYS, **(delays or {})}
+    task = make_task(task_name, steps, horizon)
+    setup = arm_setup(task.reference, eta_1=eta_1, horizon=horizon)
+    plant = analytic_arm_plant(setup.spec.delta)
+    loops = {} if loops is None else loops
+    w = sample_disturbance(jax.random.key(seed), disturbance, eta_1, steps, arm.NX, jnp.float64)
+    x0 = jnp.asarray(task.x0)
+    runs = []
+    for name in controllers:
+        controller = make_controller(name, setup.spec, delays[name], tube)
+        if progress is not None:
+            progress(f"{task_name}: {controller.name}")
+        key = (controller.name, steps, horizon)
+        if key not in loops:
+            loops[key] = closed_loop(controller, plant)
+        timing = time_call(loops[key], x0, w, setup.params, repeats=repeats)
+        traj = loops[key](x0, w, setup.params)
+        metrics = episode_metrics(traj, task.reference, setup.params, setup.spec.delta)
+        solves = max(metrics["solves"], 1)
+        timing = {
+            **timing,
+            "whole_run_s": timing["median_s"],
+            "per_solve_s": timing["median_s"] / solves,
+        }
+        runs.append(Run(name, controller.delay, traj, metrics, timing))
+    return runs, task, setup
+
+
+def table_one(runs: list[Run]) -> list[dict]:
+    """The paper's Table I next to ours: single and whole solution times."""
+    rows = []
+    for run in runs:
+        paper = PAPER_TABLE_I[run.controller]
+        rows.append(
+            {
+                "controller": run.controller,
+                "paper_single_s": paper["single_s"],
+                "paper_whole_s": paper["whole_s"],
+                "ours_single_s": run.timing["per_solve_s"],
+                "ours_whole_s": run.timing["whole_run_s"],
+                "ours_compile_s": run.timing["compile_s"],
+            }
+        )
+    return rows
+
+
+def wall_clock() -> float:
+    return time.perf_counter()
