@@ -83,6 +83,40 @@ def hessian_norm(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any) -> j
     return jnp.sqrt(jnp.sum(spectral**2))
 
 
+def hessian_block_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any) -> jax.Array:
+    """Combined norms `(3,)` of the `xx`, `xu`, `uu` Hessian blocks at `(x, u)`:
+    `sqrt(sum_i ||block_i||_2^2)` for each block."""
+    nx = x.shape[0]
+
+    def Fz(z):
+        return F(z[:nx], z[nx:], params)
+
+    H = jax.hessian(Fz)(jnp.concatenate([x, u]))
+    blocks = (H[:, :nx, :nx], H[:, :nx, nx:], H[:, nx:, nx:])
+    return jnp.stack([jnp.sqrt(jnp.sum(_spectral(b) ** 2)) for b in blocks])
+
+
+def _spectral(M):
+    gram = jnp.swapaxes(M, -1, -2) @ M
+    return jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(gram)[..., -1], 0.0))
+
+
+def hessian_block_bounds(
+    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    margin: float = 0.1,
+) -> SampledBound:
+    """Estimates `(eta_xx, eta_xu, eta_uu)` (a `(3,)` value) of the Hessian blocks over `box`,
+    for `tube.closed_loop_curvature`."""
+    box = check_box(box)
+    _check_sampling(samples, margin)
+    xs, us = _evaluation_points(key, box, samples)
+    values = jax.jit(jax.vmap(lambda x, u, p: hessian_block_norms(F, x, u, p), (0, 0, None)))(
+        xs, us, params
+    )
+    top = jnp.max(values, axis=0)
+    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+
+
 def jacobian_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any):
     """`(||dF/dx||_2, ||dF/du||_2)` at `(x, u)`."""
     A, B = jax.jacfwd(F, argnums=(0, 1))(x, u, params)

@@ -38,6 +38,7 @@ from .mpc import (
 from .ocp import Prediction
 from .tube import (
     certified_tube,
+    closed_loop_curvature,
     paper_radius,
     spectral_radius,
     support_tightening,
@@ -237,8 +238,13 @@ def tightening(
     nonlinear = spec.nonlinear_rows
     projection = None if nonlinear is None else jnp.eye(nx, dtype=dtype)[jnp.asarray(nonlinear)]
     K_norm = jnp.maximum(jnp.linalg.norm(K, ord=2), jnp.linalg.norm(K_gap, ord=2))
-    tube_bound = certified_tube(Acl, params.eta_w, params.eta_H, K_norm, projection)
-    settled = tube_is_consistent(tube_bound, params.eta_w, params.eta_H, K_norm)
+    curvature = closed_loop_curvature(params.curvature, K_norm)
+    tube_bound = certified_tube(
+        Acl, params.eta_w, params.eta_H, K_norm, projection, curvature=curvature
+    )
+    settled = tube_is_consistent(
+        tube_bound, params.eta_w, params.eta_H, K_norm, curvature=curvature
+    )
     h = support_tightening(Acl, tube_bound.eta, jnp.concatenate([selector, K]))
     ns = selector.shape[0]
     x_tight = zeros_x.at[:, rows].set(h[m + 1 : m + N + 1, :ns])

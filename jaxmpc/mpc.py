@@ -45,7 +45,8 @@ class MPCSpec(NamedTuple):
 class MPCParams(NamedTuple):
     """Traced parameters. `reference: (T_ref, nx)` per sample (held at its last row beyond);
     bounds `(nx,)`, `(nu,)`; `eta_w`: bound on disturbance plus model mismatch per sample;
-    `eta_H`: Hessian bound of the nominal model."""
+    `eta_H`: Hessian bound of the nominal model; `curvature: (3,)` bounds of its Hessian
+    blocks `(xx, xu, uu)` (`bounds.hessian_block_bounds`)."""
 
     model: Any
     Q: jax.Array
@@ -57,6 +58,7 @@ class MPCParams(NamedTuple):
     reference: jax.Array
     eta_w: jax.Array
     eta_H: jax.Array
+    curvature: jax.Array
 
 
 class OCPStatus(enum.IntEnum):

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import arm
-from .bounds import Box, hessian_bound, mismatch_bound
+from .bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
 from .dynamics import euler, rk4
 from .mpc import MPCParams, MPCSpec
 
@@ -109,7 +109,8 @@ def arm_setup(
     """The paper's MPC problem for a reference `(T_ref, 5)`.
 
     The nominal model is the RK4 (or Euler) discretization of the kinematic model; the plant
-    is `arm.exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` are estimated by
+    is `arm.exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` (and its Hessian
+    blocks) are estimated by
     `bounds` over the constraint box (10% margin). Float64 needs `jax_enable_x64`.
     """
     import jax
@@ -130,6 +131,7 @@ def arm_setup(
     box = Box(*(jnp.asarray(v, dtype) for v in arm.arm_box(limits, model_params)))
     key = jax.random.key(seed)
     eta_H = float(hessian_bound(F, model_params, box, key, bound_samples).value)
+    curvature = hessian_block_bounds(F, model_params, box, key, bound_samples).value
     mismatch = float(
         mismatch_bound(arm.exact_step(delta), F, model_params, box, key, bound_samples).value
     )
@@ -160,5 +162,6 @@ def arm_setup(
         reference=jnp.asarray(reference, dtype),
         eta_w=jnp.asarray(eta_1 + mismatch, dtype),
         eta_H=jnp.asarray(eta_H, dtype),
+        curvature=jnp.asarray(curvature, dtype),
     )
     return ArmSetup(spec, params, eta_1, mismatch, eta_H)

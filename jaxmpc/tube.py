@@ -14,8 +14,9 @@ collects the disturbance, the plant/model mismatch and the linearization remaind
   coordinate vector it tightens a box constraint exactly; with `d` a row of `K` it tightens the
   inputs (`U (-) K X_e`). It is never larger than `||d|| r_k`.
 * `certified_tube`: closes the loop on the linearization remainder. The remainder over a tube
-  of radius `r` is at most `1/2 eta_H r^2 (1 + ||K||^2)`, which enlarges `eta`; the fixed point
-  is found by a few monotone iterations.
+  of radius `r` is at most `1/2 c r^2` with `c = eta_H (1 + ||K||^2)`, or the sharper
+  `closed_loop_curvature` from Hessian blocks; it enlarges `eta`, and the fixed point is found
+  by a few monotone iterations.
 * `terminal_radius`: the largest `eps` with `K x` inside the input box on `{x : ||x||_P <= eps}`.
 """
 
@@ -97,9 +98,23 @@ def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
     return eta * jnp.sum(jnp.linalg.norm(rows, axis=-1), axis=1)
 
 
+def closed_loop_curvature(blocks, K_norm):
+    """Bound on `||d^2/de^2 F(x + e, u + K e)||` from Hessian block bounds.
+
+    `blocks = (eta_xx, eta_xu, eta_uu)` bound the combined norms of the `xx`, `xu` and `uu`
+    blocks of the Hessian (`bounds.hessian_block_bounds`); with `M = [I; K]`,
+    `M' H_i M = H_xx + H_xu K + K' H_ux + K' H_uu K`, so the bound is
+    `eta_xx + 2 eta_xu ||K|| + eta_uu ||K||^2` (triangle inequality over components). Never
+    larger than `eta_H (1 + ||K||)^2`, and much smaller than `eta_H (1 + ||K||^2)` when the
+    curvature in `u` is small (the arm is linear in `u`: `eta_uu = 0`).
+    """
+    eta_xx, eta_xu, eta_uu = blocks[0], blocks[1], blocks[2]
+    return eta_xx + 2.0 * eta_xu * K_norm + eta_uu * K_norm**2
+
+
 def certified_tube(
     Acl: jax.Array, eta_w, eta_H, K_norm, projection: jax.Array | None = None,
-    iterations: int = 6,
+    iterations: int = 6, curvature=None,
 ) -> Tube:
     """Radii `(L + 1,)` of `||M e_k||` that also cover the linearization remainder.
 
@@ -110,9 +125,10 @@ def certified_tube(
     `projection=None` to use the whole state). Starting from `eta = eta_w`, each iteration
     recomputes the radii with `eta = eta_w + 1/2 eta_H (1 + ||K||^2) r_max^2`; the sequence is
     nondecreasing. `tube_is_consistent` tells whether it settled (a fixed point exists only
-    for small enough tubes).
+    for small enough tubes). `curvature` (e.g. `closed_loop_curvature`) replaces the factor
+    `eta_H (1 + ||K||^2)` when given.
     """
-    gain = 0.5 * eta_H * (1.0 + K_norm**2)
+    gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
     eta = jnp.asarray(eta_w, Acl.dtype)
     unit = norm_radius(Acl, 1.0, projection)
     for _ in range(iterations):
@@ -120,10 +136,11 @@ def certified_tube(
     return Tube(eta * unit, eta)
 
 
-def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-3):
+def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-3, curvature=None):
     """True where the remainder at the tube's own radius fits inside `tube.eta`."""
     r_max = jnp.max(tube.radius)
-    needed = eta_w + 0.5 * eta_H * (1.0 + K_norm**2) * r_max**2
+    gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
+    needed = eta_w + gain * r_max**2
     return needed <= tube.eta * (1.0 + rtol)
 
 
