@@ -91,9 +91,7 @@ def exact_step(delta: float):
     def step(x, u, params):
         theta = x[2:]
         theta_next = theta + delta * u
-        p_next = (
-            x[:2] + forward_kinematics(theta_next, params) - forward_kinematics(theta, params)
-        )
+        p_next = x[:2] + forward_kinematics(theta_next, params) - forward_kinematics(theta, params)
         return jnp.concatenate([p_next, theta_next])
 
     return step

@@ -102,7 +102,11 @@ def _spectral(M):
 
 
 def hessian_block_bounds(
-    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    F: DiscreteModel,
+    params: Any,
+    box: Box,
+    key: jax.Array,
+    samples: int = 20_000,
     margin: float = 0.1,
 ) -> SampledBound:
     """Estimates `(eta_xx, eta_xu, eta_uu)` (a `(3,)` value) of the Hessian blocks over `box`,
@@ -138,7 +142,11 @@ def _evaluation_points(key, box, samples):
 
 
 def hessian_bound(
-    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    F: DiscreteModel,
+    params: Any,
+    box: Box,
+    key: jax.Array,
+    samples: int = 20_000,
     margin: float = 0.1,
 ) -> SampledBound:
     """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
@@ -153,7 +161,11 @@ def hessian_bound(
 
 
 def lipschitz_constants(
-    F: DiscreteModel, params: Any, box: Box, key: jax.Array, samples: int = 20_000,
+    F: DiscreteModel,
+    params: Any,
+    box: Box,
+    key: jax.Array,
+    samples: int = 20_000,
     margin: float = 0.1,
 ) -> tuple[SampledBound, SampledBound]:
     """Estimate `(l1, l2)` of Assumption 2 over `box`."""
@@ -171,8 +183,13 @@ def lipschitz_constants(
 
 
 def mismatch_bound(
-    F_true: DiscreteModel, F_model: DiscreteModel, params: Any, box: Box, key: jax.Array,
-    samples: int = 20_000, margin: float = 0.1,
+    F_true: DiscreteModel,
+    F_model: DiscreteModel,
+    params: Any,
+    box: Box,
+    key: jax.Array,
+    samples: int = 20_000,
+    margin: float = 0.1,
 ) -> SampledBound:
     """Estimate `sup ||F_true - F_model||` over `box` (plant versus nominal model)."""
     box = check_box(box)

@@ -50,29 +50,59 @@ def cmd_demo(args):
     loops, rows, figures, timing_rows = {}, [], [], []
     for task_name in ("reaching", "tracking"):
         runs, task, setup = run_task(
-            task_name, CONTROLLERS, steps=args.steps, seed=args.seed, eta_1=args.eta1,
-            loops=loops, progress=report, repeats=args.repeats,
+            task_name,
+            CONTROLLERS,
+            steps=args.steps,
+            seed=args.seed,
+            eta_1=args.eta1,
+            loops=loops,
+            progress=report,
+            repeats=args.repeats,
         )
         figures.append(task_figure(runs, task, setup, out / f"{task_name}.png"))
         for run in runs:
-            rows.append({"task": task_name, "controller": run.controller, "delay": run.delay,
-                         **run.metrics, "per_solve_ms": 1e3 * run.timing["per_solve_s"],
-                         "whole_run_s": run.timing["whole_run_s"],
-                         "compile_s": run.timing["compile_s"]})
+            rows.append(
+                {
+                    "task": task_name,
+                    "controller": run.controller,
+                    "delay": run.delay,
+                    **run.metrics,
+                    "per_solve_ms": 1e3 * run.timing["per_solve_s"],
+                    "whole_run_s": run.timing["whole_run_s"],
+                    "compile_s": run.timing["compile_s"],
+                }
+            )
         if task_name == "reaching":
             timing_rows = table_one(runs)
-    _write_tables(out, "metrics", rows, f"Closed-loop metrics ({dtype}, eta_1={args.eta1}, "
-                  f"seed={args.seed}, {args.steps} samples of 0.1 s)")
-    _write_tables(out, "table_one", timing_rows, "Table I: the paper (i9-9900, MATLAB) and ours "
-                  "(this machine, jitted JAX, reaching task)")
+    _write_tables(
+        out,
+        "metrics",
+        rows,
+        f"Closed-loop metrics ({dtype}, eta_1={args.eta1}, "
+        f"seed={args.seed}, {args.steps} samples of 0.1 s)",
+    )
+    _write_tables(
+        out,
+        "table_one",
+        timing_rows,
+        "Table I: the paper (i9-9900, MATLAB) and ours (this machine, jitted JAX, reaching task)",
+    )
     report("done")
     print(f"precision: {dtype}")
     for row in rows:
-        print(f"{row['task']:9s} {row['controller']:15s} cost {row['accumulated_cost']:9.3f}  "
-              f"final error {row['final_position_error']:.2e} m  "
-              f"rmse {row['tracking_rmse']:.3f} m  violations {row['state_violation_samples']}")
-    print("wrote:", *figures, out / "metrics.md", out / "metrics.json", out / "table_one.md",
-          sep="\n  ")
+        print(
+            f"{row['task']:9s} {row['controller']:15s} cost {row['accumulated_cost']:9.3f}  "
+            f"final error {row['final_position_error']:.2e} m  "
+            f"rmse {row['tracking_rmse']:.3f} m  violations {row['state_violation_samples']}"
+        )
+    print(
+        "wrote:",
+        *figures,
+        out / "metrics.md",
+        out / "metrics.json",
+        out / "table_one.md",
+        sep="\n  ",
+    )
     return 0
 
 
@@ -88,9 +118,16 @@ def cmd_run(args):
     elif delay is not None:
         delay = int(delay)
     runs, task, setup = run_task(
-        args.task, (args.controller,), delays=None if delay is None else {args.controller: delay},
-        tube=args.tube, steps=args.steps, seed=args.seed, eta_1=args.eta1,
-        disturbance=args.disturbance, progress=report, repeats=args.repeats,
+        args.task,
+        (args.controller,),
+        delays=None if delay is None else {args.controller: delay},
+        tube=args.tube,
+        steps=args.steps,
+        seed=args.seed,
+        eta_1=args.eta1,
+        disturbance=args.disturbance,
+        progress=report,
+        repeats=args.repeats,
     )
     run = runs[0]
     print(f"precision: {dtype}; controller {args.controller} with delay {run.delay} samples")
@@ -118,9 +155,11 @@ def cmd_montecarlo(args):
     rows = []
     for tube in args.tubes:
         report(f"{args.task}: smooth MPC, {tube} tube, {args.samples} episodes")
-        rows.append(constraint_monte_carlo(
-            args.task, tube, args.samples, args.steps, args.eta1, args.disturbance, args.seed
-        ))
+        rows.append(
+            constraint_monte_carlo(
+                args.task, tube, args.samples, args.steps, args.eta1, args.disturbance, args.seed
+            )
+        )
     print(f"precision: {dtype}")
     print(json.dumps(rows, indent=2))
     if args.out:
@@ -139,8 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--steps", type=int, default=300, help="closed-loop samples (0.1 s each)")
         p.add_argument("--seed", type=int, default=0, help="disturbance seed")
-        p.add_argument("--eta1", type=float, default=0.001,
-                       help="disturbance bound ||w||_2 <= eta1 per sample")
+        p.add_argument(
+            "--eta1", type=float, default=0.001, help="disturbance bound ||w||_2 <= eta1 per sample"
+        )
         p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
         p.add_argument("--quiet", action="store_true", help="no progress messages")
         p.add_argument("--repeats", type=int, default=3, help="timed repeats of each loop")
@@ -152,27 +192,47 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="one task with one controller")
     run.add_argument("task", choices=("reaching", "tracking"))
-    run.add_argument("--controller", default="smooth", choices=("ideal", "time-triggered",
-                     "smooth"), help=CONTROLLER_HELP)
-    run.add_argument("--delay", default=None,
-                     help="delay in samples; 'paper' (28 time-triggered, 3 smooth) or 'measured' "
-                     "(from this machine's solve time at delta = 0.1 s)")
-    run.add_argument("--tube", default="certified", choices=("certified", "paper", "none"),
-                     help="constraint tightening of the smooth MPC")
-    run.add_argument("--disturbance", default="uniform_ball",
-                     choices=("uniform_ball", "sphere", "constant", "bang_bang", "zero"))
+    run.add_argument(
+        "--controller",
+        default="smooth",
+        choices=("ideal", "time-triggered", "smooth"),
+        help=CONTROLLER_HELP,
+    )
+    run.add_argument(
+        "--delay",
+        default=None,
+        help="delay in samples; 'paper' (28 time-triggered, 3 smooth) or 'measured' "
+        "(from this machine's solve time at delta = 0.1 s)",
+    )
+    run.add_argument(
+        "--tube",
+        default="certified",
+        choices=("certified", "paper", "none"),
+        help="constraint tightening of the smooth MPC",
+    )
+    run.add_argument(
+        "--disturbance",
+        default="uniform_ball",
+        choices=("uniform_ball", "sphere", "constant", "bang_bang", "zero"),
+    )
     run.add_argument("--out", default=None, help="write the figure to this folder")
     common(run)
     run.set_defaults(func=cmd_run)
 
-    mc = sub.add_parser("montecarlo", help="constraint satisfaction of the smooth MPC over "
-                        "many disturbed episodes (vmapped)")
+    mc = sub.add_parser(
+        "montecarlo",
+        help="constraint satisfaction of the smooth MPC over many disturbed episodes (vmapped)",
+    )
     mc.add_argument("task", choices=("reaching", "tracking"))
     mc.add_argument("--samples", type=int, default=1000)
-    mc.add_argument("--tubes", nargs="+", default=["certified", "paper"],
-                    choices=("certified", "paper", "none"))
-    mc.add_argument("--disturbance", default="sphere",
-                    choices=("uniform_ball", "sphere", "constant", "bang_bang"))
+    mc.add_argument(
+        "--tubes", nargs="+", default=["certified", "paper"], choices=("certified", "paper", "none")
+    )
+    mc.add_argument(
+        "--disturbance",
+        default="sphere",
+        choices=("uniform_ball", "sphere", "constant", "bang_bang"),
+    )
     mc.add_argument("--out", default=None)
     common(mc)
     mc.set_defaults(func=cmd_montecarlo)

@@ -28,8 +28,8 @@ import jax.numpy as jnp
 from .linearize import linearize_trajectory, rollout
 from .mpc import (
     MPCParams,
-    OCPStatus,
     MPCSpec,
+    OCPStatus,
     is_usable,
     shift_guess,
     solve_linear_ocp,
@@ -117,7 +117,9 @@ def _safe_input(u, params: MPCParams):
 
 def _check_delay(delay, horizon):
     if not isinstance(delay, int) or not 1 <= delay <= horizon:
-        raise ValueError(f"delay must be an int with 1 <= delay <= horizon={horizon}, got {delay!r}")
+        raise ValueError(
+            f"delay must be an int with 1 <= delay <= horizon={horizon}, got {delay!r}"
+        )
 
 
 def ideal_mpc(spec: MPCSpec) -> Controller:
@@ -253,12 +255,19 @@ def tightening(
     return x_tight, u_tight, tube_bound.radius[m : m + N + 1], settled
 
 
-def smooth_mpc(spec: MPCSpec, delay: int, tube: str = "certified") -> Controller:
-    """Robust tube-based smooth MPC (Algorithm 1) with computation time `delay` samples."""
+def smooth_mpc(
+    spec: MPCSpec, delay: int, tube: str = "certified", converge: bool = False
+) -> Controller:
+    """Robust tube-based smooth MPC (Algorithm 1) with computation time `delay` samples.
+
+    Each period solves the linear OCP 2 once (linearized along the shifted plan); with
+    `converge=True` it iterates it to convergence (OCP 1 from the predicted state).
+    """
     _check_delay(delay, spec.horizon)
     if tube not in TUBES:
         raise ValueError(f"tube must be one of {TUBES}, got {tube!r}")
     m = delay
+    online_solver = solve_nonlinear_ocp if converge else solve_linear_ocp
 
     def gain(x, params):
         return spec.terminal(x, params.model, params.Q, params.R).K.astype(x.dtype)
@@ -288,7 +297,7 @@ def smooth_mpc(spec: MPCSpec, delay: int, tube: str = "certified") -> Controller
         x_pred = gap[0][m]
         guess = shift_guess(spec, params, x_pred, active.us, m)
         plan, K, radius, status, fallback = plan_from(
-            x_pred, guess, gap, K_act, state.t + m, params, solve_linear_ocp
+            x_pred, guess, gap, K_act, state.t + m, params, online_solver
         )
         return SmoothState(
             state.t, active, K_act, state.next_radius, plan, K, radius, status, fallback

@@ -10,7 +10,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import arm
 from .controllers import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc

@@ -90,7 +90,9 @@ def solve_dare(
         RiccatiStatus.NUMERICAL_ERROR,
         jnp.where(
             ~converged,
-            jnp.where(iterations >= max_iter, RiccatiStatus.NOT_STABILIZABLE, RiccatiStatus.NOT_CONVERGED),
+            jnp.where(
+                iterations >= max_iter, RiccatiStatus.NOT_STABILIZABLE, RiccatiStatus.NOT_CONVERGED
+            ),
             jnp.where(
                 (closed_loop_norm < 1.0) & (residual < 1e3 * tol),
                 RiccatiStatus.SOLVED,

@@ -32,8 +32,15 @@ def disturbance_batch(key, kind, eta_1, samples, steps, nx=arm.NX, dtype=None):
 
 
 def constraint_monte_carlo(
-    task_name: str, tube: str, samples: int = 1000, steps: int = 300, eta_1: float = 0.001,
-    disturbance: str = "sphere", seed: int = 0, delay: int = 3, chunk: int = 250,
+    task_name: str,
+    tube: str,
+    samples: int = 1000,
+    steps: int = 300,
+    eta_1: float = 0.001,
+    disturbance: str = "sphere",
+    seed: int = 0,
+    delay: int = 3,
+    chunk: int = 250,
 ) -> dict:
     """Fraction of smooth-MPC episodes with any joint-angle or input violation.
 

@@ -126,7 +126,13 @@ def build_ocp(spec: MPCSpec, params: MPCParams, x0, guess: Prediction, t, x_tigh
 
 
 def solve_linear_ocp(
-    spec: MPCSpec, params: MPCParams, x0, guess: Prediction, t, x_tight, u_tight,
+    spec: MPCSpec,
+    params: MPCParams,
+    x0,
+    guess: Prediction,
+    t,
+    x_tight,
+    u_tight,
     warm_start: QPSolution | None = None,
 ) -> OCPSolution:
     """One linearize + condense + QP solve (OCP 2)."""
@@ -135,35 +141,47 @@ def solve_linear_ocp(
     sol = solve_qp(qp, warm_start=warm_start, max_iter=spec.qp_iterations, tol=spec.qp_tol)
     us = expand(ocp, sol.z).us
     plan = Prediction(rollout(spec.model, x0, us, params.model), us)
-    status = jnp.where(
-        terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status
-    ).astype(jnp.int32)
+    status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status).astype(
+        jnp.int32
+    )
     return OCPSolution(plan, sol, terminal, status, jnp.int32(1), cost(ocp, plan))
 
 
 def solve_nonlinear_ocp(
-    spec: MPCSpec, params: MPCParams, x0, guess: Prediction, t, x_tight=None, u_tight=None,
-    warm_start: QPSolution | None = None,
+    spec: MPCSpec,
+    params: MPCParams,
+    x0,
+    guess: Prediction,
+    t,
+    x_tight=None,
+    u_tight=None,
 ) -> OCPSolution:
-    """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`."""
+    """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
+    (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop)."""
     N = spec.horizon
     dtype = guess.xs.dtype
     x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight
     u_tight = jnp.zeros((N, spec.nu), dtype) if u_tight is None else u_tight
-    first = solve_linear_ocp(spec, params, x0, guess, t, x_tight, u_tight, warm_start)
+
+    def linear(plan):
+        return solve_linear_ocp(spec, params, x0, plan, t, x_tight, u_tight)
+
+    template = jax.eval_shape(linear, guess)
+    start = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template)._replace(plan=guess)
 
     def cond(carry):
         k, sol, step = carry
-        return (k < spec.sqp_iterations) & (step > spec.sqp_tol) & (sol.status == 0)
+        running = (k < spec.sqp_iterations) & (step > spec.sqp_tol) & (sol.status == 0)
+        return (k == 0) | running
 
     def body(carry):
         k, sol, _ = carry
-        new = solve_linear_ocp(spec, params, x0, sol.plan, t, x_tight, u_tight, sol.qp)
+        new = linear(sol.plan)
         step = jnp.max(jnp.abs(new.plan.us - sol.plan.us))
         return k + 1, new._replace(iterations=k + 1), step
 
-    step0 = jnp.max(jnp.abs(first.plan.us - guess.us))
-    k, sol, step = jax.lax.while_loop(cond, body, (jnp.int32(1), first, step0))
+    inf = jnp.asarray(jnp.inf, dtype)
+    k, sol, step = jax.lax.while_loop(cond, body, (jnp.int32(0), start, inf))
     status = jnp.where(
         (sol.status == 0) & (step > spec.sqp_tol), OCPStatus.SQP_NOT_CONVERGED, sol.status
     ).astype(jnp.int32)

@@ -24,16 +24,22 @@ def task_figure(runs, task, setup, path) -> str:
         color = COLORS[run.controller]
         t = np.arange(xs.shape[0]) * delta
         ax_path.plot(xs[:, 0], xs[:, 1], color=color, label=label)
-        ax_err.semilogy(t, position_errors(run.trajectory, task.reference) + 1e-12, color=color,
-                        label=label)
-        ax_cost.semilogy(t[:-1], stage_costs(run.trajectory, task.reference, Q, R) + 1e-12,
-                         color=color, label=label)
+        ax_err.semilogy(
+            t, position_errors(run.trajectory, task.reference) + 1e-12, color=color, label=label
+        )
+        ax_cost.semilogy(
+            t[:-1],
+            stage_costs(run.trajectory, task.reference, Q, R) + 1e-12,
+            color=color,
+            label=label,
+        )
         us = np.asarray(run.trajectory.us)
         for j in range(3):
             axes[1, j].step(t[:-1], us[:, j], where="post", color=color, label=label)
     ax_path.plot(*task.x0[:2], "ko", ms=5)
-    ax_path.set(xlabel="x (m)", ylabel="y (m)", title=f"{task.name}: end-effector path",
-                aspect="equal")
+    ax_path.set(
+        xlabel="x (m)", ylabel="y (m)", title=f"{task.name}: end-effector path", aspect="equal"
+    )
     ax_err.set(xlabel="time (s)", ylabel="position error (m)", title="position error")
     ax_cost.set(xlabel="time (s)", ylabel="stage cost", title="cost function value")
     u_max = float(np.asarray(setup.params.u_upper)[0])

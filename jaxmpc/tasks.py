@@ -63,7 +63,9 @@ def tracking_path(s: np.ndarray) -> np.ndarray:
 
 
 def tracking_task(
-    steps: int = 300, horizon: int = arm.PAPER_HORIZON, duration: float = 20.0,
+    steps: int = 300,
+    horizon: int = arm.PAPER_HORIZON,
+    duration: float = 20.0,
     delta: float = arm.PAPER_DELTA,
 ) -> Task:
     """Track the quarter circle and oblique line over `duration` s, sampled every `delta`."""

@@ -113,8 +113,13 @@ def closed_loop_curvature(blocks, K_norm):
 
 
 def certified_tube(
-    Acl: jax.Array, eta_w, eta_H, K_norm, projection: jax.Array | None = None,
-    iterations: int = 6, curvature=None,
+    Acl: jax.Array,
+    eta_w,
+    eta_H,
+    K_norm,
+    projection: jax.Array | None = None,
+    iterations: int = 6,
+    curvature=None,
 ) -> Tube:
     """Radii `(L + 1,)` of `||M e_k||` that also cover the linearization remainder.
 

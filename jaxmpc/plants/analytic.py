@@ -16,7 +16,7 @@ def analytic_arm_plant(delta: float, params: ArmParams | None = None) -> Plant:
         return x0
 
     def step(x, u, w, params):
-        return exact(x, u, params) + w
+        return (exact(x, u, params) + w).astype(x.dtype)
 
     def measure(x, params):
         return x

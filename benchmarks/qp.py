@@ -1,0 +1,208 @@
+"""Benchmark jaxmpc.qp.solve_qp against OSQP, Clarabel, DAQP and ProxQP on the same QPs.
+
+Run from the repo root: ``python benchmarks/qp.py --quick``.  Writes
+benchmarks/results/qp.json and qp.md.  ``benchmark_solvers(qps, repeats)`` takes any list of
+``QP`` (float64 numpy/jax arrays) so other instance families can be passed in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata as md
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # benchmark script only: the peers are float64
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from test_qp import KEYS, clarabel_solve, ocp_qps  # noqa: E402
+
+from jaxmpc.qp import QP, solve_qp  # noqa: E402
+
+AGREE_TOL = 1e-5
+
+
+def _stats(ts):
+    ts = np.asarray(ts) * 1e3
+    return dict(median_ms=float(np.median(ts)), min_ms=float(ts.min()), max_ms=float(ts.max()))
+
+
+def _peers():
+    peers = {}
+    try:
+        import clarabel  # noqa: F401
+
+        peers["clarabel"] = lambda a: clarabel_solve(*a, tol=1e-8)
+    except ImportError:
+        pass
+    try:
+        import osqp
+        import scipy.sparse as sp
+
+        def osqp_dense(a, eps):
+            H, g, C, l, u, lb, ub = a
+            A = sp.csc_matrix(np.vstack([C, np.eye(len(g))]))
+            s = osqp.OSQP()
+            s.setup(
+                sp.csc_matrix(np.triu(H)),
+                g,
+                A,
+                np.concatenate([l, lb]),
+                np.concatenate([u, ub]),
+                eps_abs=eps,
+                eps_rel=eps,
+                verbose=False,
+                polishing=True,
+                max_iter=100000,
+            )
+            return np.asarray(s.solve().x)
+
+        peers["osqp_condensed_eps1e-5"] = lambda a: osqp_dense(a, 1e-5)
+        peers["osqp_condensed_eps1e-9"] = lambda a: osqp_dense(a, 1e-9)
+    except ImportError:
+        pass
+    try:
+        import daqp
+
+        def daqp_solve(a):
+            H, g, C, l, u, lb, ub = a
+            A = np.ascontiguousarray(C)
+            bu = np.concatenate([ub, u]).astype(float)
+            bl = np.concatenate([lb, l]).astype(float)
+            sense = np.zeros(len(bu), dtype=np.int32)
+            x, *_ = daqp.solve(np.ascontiguousarray(H), g, A, bu, bl, sense)
+            return np.asarray(x)
+
+        peers["daqp"] = daqp_solve
+    except ImportError:
+        pass
+    try:
+        import proxsuite
+
+        def prox(a):
+            H, g, C, l, u, lb, ub = a
+            n, m = len(g), len(l)
+            qp = proxsuite.proxqp.dense.QP(n, 0, m, True)
+            qp.settings.eps_abs = 1e-9
+            qp.init(H, g, None, None, C, l, u, lb, ub)
+            qp.solve()
+            return np.asarray(qp.results.x)
+
+        peers["proxqp_dense"] = prox
+    except ImportError:
+        pass
+    return peers
+
+
+def benchmark_solvers(qps: list[QP], repeats: int) -> list[dict]:
+    rows = []
+    jsolve = jax.jit(solve_qp)
+    for ci, qp in enumerate(qps):
+        a = [np.asarray(getattr(qp, k), np.float64) for k in KEYS]
+        case = f"qp_{ci}_n{a[0].shape[0]}_m{a[2].shape[0]}"
+        zref = clarabel_solve(*a, tol=1e-13)
+        jq = QP(*map(jnp.asarray, a))
+        t0 = time.perf_counter()
+        jax.block_until_ready(jsolve(jq))
+        compile_s = time.perf_counter() - t0
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            sol = jax.block_until_ready(jsolve(jq))
+            ts.append(time.perf_counter() - t)
+        err = float(np.max(np.abs(np.asarray(sol.z) - zref)))
+        rows.append(
+            dict(
+                solver="jaxmpc",
+                case=case,
+                err=err,
+                compile_s=compile_s,
+                iterations=int(sol.iterations),
+                **_stats(ts),
+            )
+        )
+        for name, fn in _peers().items():
+            try:
+                z = fn(a)
+                ts = []
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    fn(a)
+                    ts.append(time.perf_counter() - t)
+                rows.append(
+                    dict(solver=name, case=case, err=float(np.max(np.abs(z - zref))), **_stats(ts))
+                )
+            except Exception as e:  # a failing peer is reported, not fatal
+                rows.append(dict(solver=name, case=case, note=f"failed: {e!r}"))
+    for r in rows:
+        best = min(
+            (
+                q["median_ms"]
+                for q in rows
+                if q["case"] == r["case"]
+                and q["solver"] != "jaxmpc"
+                and "median_ms" in q
+                and q.get("err", 1) <= AGREE_TOL
+            ),
+            default=float("nan"),
+        )
+        if "median_ms" in r:
+            r["ratio_to_best_peer"] = r["median_ms"] / best
+    return rows
+
+
+def machine_info():
+    vers = {}
+    for p in ["jax", "jaxlib", "numpy", "clarabel", "osqp", "daqp", "proxsuite", "scipy"]:
+        try:
+            vers[p] = md.version(p)
+        except md.PackageNotFoundError:
+            vers[p] = None
+    return dict(
+        platform=platform.platform(),
+        cpu_count=os.cpu_count(),
+        python=sys.version.split()[0],
+        device=str(jax.devices()[0]),
+        versions=vers,
+    )
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    n_cases, repeats = (3, 30) if args.quick else (10, 200)
+    d = ocp_qps(n_cases, seed=11)
+    qps = [QP(*(d[k][b] for k in KEYS)) for b in range(n_cases)]
+    rows = benchmark_solvers(qps, repeats)
+    for r in rows:
+        print(json.dumps(r))
+    info = machine_info()
+    out = os.path.join(os.path.dirname(__file__), "results")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "qp.json"), "w") as f:
+        json.dump(dict(machine=info, rows=rows), f, indent=1)
+    with open(os.path.join(out, "qp.md"), "w") as f:
+        f.write(f"# QP benchmark\n\n`{json.dumps(info)}`\n\n")
+        f.write("| solver | case | median ms | min | max | err vs Clarabel 1e-13 | ratio |\n")
+        f.write("|---|---|---|---|---|---|---|\n")
+        for r in rows:
+            f.write(
+                f"| {r['solver']} | {r['case']} | {r.get('median_ms', float('nan')):.3f} | "
+                f"{r.get('min_ms', float('nan')):.3f} | {r.get('max_ms', float('nan')):.3f} | "
+                f"{r.get('err', float('nan')):.1e} | "
+                f"{r.get('ratio_to_best_peer', float('nan')):.2f} |\n"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""The command line, end to end at a tiny size."""
+
+import json
+
+import pytest
+
+from jaxmpc import cli
+
+
+def test_help_explains_every_option(capsys):
+    parser = cli.build_parser()
+    for command in ("demo", "run", "montecarlo"):
+        with pytest.raises(SystemExit):
+            parser.parse_args([command, "--help"])
+        text = capsys.readouterr().out
+        for option in ("--steps", "--seed", "--eta1", "--float32"):
+            assert option in text, (command, option)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--help"])
+    text = capsys.readouterr().out
+    for option in ("--controller", "--delay", "--tube", "--disturbance"):
+        assert option in text
+
+
+def test_run_tiny_reaching_end_to_end(tmp_path, capsys):
+    code = cli.main(
+        [
+            "run",
+            "reaching",
+            "--controller",
+            "smooth",
+            "--delay",
+            "3",
+            "--steps",
+            "9",
+            "--repeats",
+            "1",
+            "--quiet",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "precision: float64" in out and "delay 3 samples" in out
+    report = json.loads(out[out.index("{") :])
+    assert report["solves"] == 3 and report["input_violation_samples"] == 0
+    assert report["final_position_error"] < 2.9  # it moved towards the goal from 2.83 m away
+    assert (tmp_path / "reaching-smooth.png").stat().st_size > 10_000
+
+
+def test_bad_arguments_are_rejected(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["run", "juggling"])
+    assert "invalid choice" in capsys.readouterr().err
+    assert cli.main(["run", "reaching", "--steps", "0"]) == 2

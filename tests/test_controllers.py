@@ -1,0 +1,222 @@
+"""Controllers, delay model, tasks and closed loops against known answers."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmpc import arm, metrics, mpc, tasks
+from jaxmpc.controllers import ideal_mpc, smooth_mpc, time_triggered_mpc
+from jaxmpc.experiments import closed_loop
+from jaxmpc.montecarlo import batched_closed_loop, disturbance_batch
+from jaxmpc.plants.analytic import analytic_arm_plant
+from jaxmpc.simulate import sample_disturbance, simulate
+
+HORIZON, STEPS = 10, 24
+
+
+@pytest.fixture(scope="module")
+def reaching():
+    task = tasks.reaching_task(STEPS, HORIZON)
+    setup = tasks.arm_setup(task.reference, horizon=HORIZON, bound_samples=2000)
+    return task, setup
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return analytic_arm_plant(arm.PAPER_DELTA)
+
+
+def _zero_w(steps=STEPS):
+    return jnp.zeros((steps, arm.NX))
+
+
+def test_smooth_without_disturbance_and_unit_delay_equals_ideal(reaching, plant):
+    # With w = 0 the prediction x*(t+1|t) is exact (up to the RK4-vs-exact mismatch, ~1e-11),
+    # so solving OCP 1 for t+1 ahead of time gives the plan the ideal MPC finds at t+1.
+    task, setup = reaching
+    x0 = jnp.asarray(task.x0)
+    ideal = closed_loop(ideal_mpc(setup.spec), plant)(x0, _zero_w(), setup.params)
+    smooth = closed_loop(smooth_mpc(setup.spec, 1, "none", converge=True), plant)(
+        x0, _zero_w(), setup.params
+    )
+    np.testing.assert_allclose(smooth.us, ideal.us, atol=1e-6)
+    np.testing.assert_allclose(smooth.xs, ideal.xs, atol=1e-6)
+    assert not np.any(np.asarray(ideal.info.fallback))
+
+
+def test_time_triggered_applies_each_plan_m_samples_late(reaching, plant):
+    task, setup = reaching
+    m = 4
+    x0 = jnp.asarray(task.x0)
+    traj = closed_loop(time_triggered_mpc(setup.spec, m), plant)(x0, _zero_w(), setup.params)
+    us = np.asarray(traj.us)
+    np.testing.assert_array_equal(us[:m], 0.0)  # safe default until the first plan arrives
+    first = mpc.solve_nonlinear_ocp(setup.spec, setup.params, x0, _zero_guess(setup, x0), 0)
+    np.testing.assert_allclose(us[m : 2 * m], np.asarray(first.plan.us[:m]), atol=1e-7)
+    solved = np.asarray(traj.info.solved)
+    np.testing.assert_array_equal(np.nonzero(solved)[0], np.arange(0, STEPS, m))
+
+
+def _zero_guess(setup, x0):
+    from jaxmpc.controllers import _zero_guess
+
+    return _zero_guess(setup.spec, setup.params, x0)
+
+
+def test_smooth_first_period_applies_the_offline_plan(reaching, plant):
+    task, setup = reaching
+    x0 = jnp.asarray(task.x0)
+    controller = smooth_mpc(setup.spec, 3)
+    state = controller.init(x0, setup.params)
+    u, state2, info = jax.jit(controller.step)(state, x0, setup.params)
+    # x = x*(t_0): the feedback term vanishes and u = v_0 of the offline plan.
+    np.testing.assert_allclose(u, state.next.us[0], atol=1e-12)
+    assert bool(info.solved) and int(info.status) == 0
+    assert int(state2.t) == 1
+
+
+def test_step_state_keeps_structure_and_dtype(reaching):
+    task, setup = reaching
+    x0 = jnp.asarray(task.x0)
+    for controller in (
+        ideal_mpc(setup.spec),
+        time_triggered_mpc(setup.spec, 2),
+        smooth_mpc(setup.spec, 2),
+    ):
+        state = controller.init(x0, setup.params)
+        _, new, _ = jax.jit(controller.step)(state, x0, setup.params)
+        assert jax.tree.structure(state) == jax.tree.structure(new), controller.name
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(new), strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape, controller.name
+            assert getattr(a, "weak_type", False) == getattr(b, "weak_type", False)
+
+
+def test_second_tick_does_not_recompile(reaching):
+    task, setup = reaching
+    controller = smooth_mpc(setup.spec, 2)
+    traces = []
+
+    def step(state, x, params):
+        traces.append(1)
+        return controller.step(state, x, params)
+
+    jitted = jax.jit(step)
+    x0 = jnp.asarray(task.x0)
+    state = controller.init(x0, setup.params)
+    u, state, _ = jitted(state, x0, setup.params)
+    u, state, _ = jitted(state, x0 + 1e-3, setup.params)
+    jax.block_until_ready(u)
+    assert len(traces) == 1
+
+
+@pytest.mark.slow
+def test_certified_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching, plant):
+    task, setup = reaching
+    eta_1 = 0.003
+    params = setup.params._replace(eta_w=jnp.asarray(eta_1 + setup.mismatch))
+    loop = batched_closed_loop(smooth_mpc(setup.spec, 3, "certified"), plant)
+    ws = disturbance_batch(jax.random.key(1), "bang_bang", eta_1, 8, STEPS)
+    traj = loop(jnp.asarray(task.x0), ws, params)
+    thetas = np.asarray(traj.xs)[:, :, 2:]
+    lower, upper = np.asarray(params.x_lower)[2:], np.asarray(params.x_upper)[2:]
+    assert np.all(thetas >= lower - 1e-12) and np.all(thetas <= upper + 1e-12)
+    assert not np.any(np.asarray(traj.info.saturated))
+    assert not np.any(np.asarray(traj.info.fallback))
+    deviation = np.linalg.norm(thetas[:, :-1] - np.asarray(traj.info.nominal)[:, :, 2:], axis=2)
+    radius = np.asarray(traj.info.tube_radius)
+    assert np.all(deviation <= radius + 1e-12)
+    assert np.max(deviation) > 0.1 * np.max(radius)  # the tube is not vacuous
+
+
+def test_vmap_over_disturbances_equals_loop(reaching, plant):
+    task, setup = reaching
+    controller = smooth_mpc(setup.spec, 3)
+    ws = disturbance_batch(jax.random.key(2), "sphere", 0.001, 3, STEPS)
+    x0 = jnp.asarray(task.x0)
+    batch = batched_closed_loop(controller, plant)(x0, ws, setup.params)
+    single = closed_loop(controller, plant)
+    for i in range(3):
+        np.testing.assert_allclose(batch.xs[i], single(x0, ws[i], setup.params).xs, atol=1e-10)
+
+
+def test_float32_closed_loop_runs_in_float32(plant):
+    task = tasks.reaching_task(12, HORIZON)
+    setup = tasks.arm_setup(task.reference, horizon=HORIZON, dtype=jnp.float32, bound_samples=500)
+    x0 = jnp.asarray(task.x0, jnp.float32)
+    traj = jax.jit(lambda w: simulate(smooth_mpc(setup.spec, 3), plant, x0, w, setup.params))(
+        jnp.zeros((12, arm.NX), jnp.float32)
+    )
+    assert traj.us.dtype == jnp.float32
+    assert np.all(np.isfinite(np.asarray(traj.us)))
+    assert float(np.linalg.norm(np.asarray(traj.xs[-1, :2]) - task.reference[0, :2])) < float(
+        np.linalg.norm(task.x0[:2] - task.reference[0, :2])
+    )
+
+
+@pytest.mark.parametrize(
+    ("seconds", "delta", "expected"),
+    [(2.8, 0.1, 28), (0.3, 0.1, 3), (0.31, 0.1, 4), (0.0, 0.1, 1), (0.0021, 0.001, 3)],
+)
+def test_delay_samples(seconds, delta, expected):
+    assert metrics.delay_samples(seconds, delta) == expected
+
+
+def test_delay_validation():
+    task = tasks.reaching_task(5, HORIZON)
+    setup = tasks.arm_setup(task.reference, horizon=HORIZON, bound_samples=200)
+    with pytest.raises(ValueError, match="delay"):
+        smooth_mpc(setup.spec, 0)
+    with pytest.raises(ValueError, match="delay"):
+        time_triggered_mpc(setup.spec, HORIZON + 1)
+    with pytest.raises(ValueError, match="tube"):
+        smooth_mpc(setup.spec, 2, "ball")
+
+
+def test_tracking_path_is_continuous_and_uniform():
+    s = np.linspace(0.0, 1.0, 2001)
+    points = tasks.tracking_path(s)
+    np.testing.assert_allclose(points[0], [0.0, 4.0], atol=1e-12)
+    np.testing.assert_allclose(points[-1], [2.0, 6.0], atol=1e-12)
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    total = math.pi / 2 + math.sqrt(2.0)
+    np.testing.assert_allclose(steps, total / 2000, rtol=1e-3)  # constant speed, no jump
+    corner = tasks.tracking_path(np.array([(math.pi / 2) / total]))[0]
+    np.testing.assert_allclose(corner, [1.0, 5.0], atol=1e-12)
+    on_arc = s * total <= math.pi / 2
+    np.testing.assert_allclose(np.linalg.norm(points[on_arc] - [1.0, 4.0], axis=1), 1.0)
+
+
+def test_tracking_reference_angles_reach_the_path_inside_bounds():
+    task = tasks.tracking_task(100, HORIZON, duration=8.0)
+    params, limits = arm.paper_params(), arm.paper_limits()
+    theta = task.reference[:, 2:]
+    fk = np.asarray(jax.vmap(lambda th: arm.forward_kinematics(th, params))(jnp.asarray(theta)))
+    np.testing.assert_allclose(fk, task.reference[:, :2], atol=1e-9)
+    times = np.arange(task.reference.shape[0]) * arm.PAPER_DELTA
+    np.testing.assert_allclose(
+        task.reference[:, :2], tasks.tracking_path(np.clip(times / 8.0, 0, 1)), atol=1e-9
+    )
+    assert np.all(theta >= limits.x_lower[2:] - 1e-9) and np.all(theta <= limits.x_upper[2:] + 1e-9)
+    assert np.max(np.abs(np.diff(theta, axis=0))) < 0.2  # a continuous branch
+
+
+def test_reaching_task_is_the_papers():
+    task = tasks.reaching_task(10, HORIZON)
+    np.testing.assert_allclose(task.x0[:2], arm.PAPER_START, atol=1e-12)
+    np.testing.assert_allclose(task.reference[-1, :2], arm.PAPER_GOAL, atol=1e-12)
+
+
+def test_disturbance_samplers_respect_the_bound():
+    for kind in ("uniform_ball", "sphere", "constant", "bang_bang"):
+        w = np.asarray(sample_disturbance(jax.random.key(0), kind, 0.01, 500, 5))
+        norms = np.linalg.norm(w, axis=1)
+        assert np.all(norms <= 0.01 * (1 + 1e-12)), kind
+        if kind in ("sphere", "constant", "bang_bang"):
+            np.testing.assert_allclose(norms, 0.01, rtol=1e-12)
+    w = np.asarray(sample_disturbance(jax.random.key(0), "constant", 0.01, 50, 5))
+    np.testing.assert_allclose(w, np.broadcast_to(w[0], w.shape))
+    with pytest.raises(ValueError, match="disturbance kind"):
+        sample_disturbance(jax.random.key(0), "gauss", 0.01, 5, 5)

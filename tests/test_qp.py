@@ -1,0 +1,241 @@
+"""Tests of jaxmpc.qp.solve_qp against Clarabel, across jit/vmap/grad, float32/64."""
+
+import clarabel
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from jaxmpc.qp import QP, QPSolution, QPStatus, solve_qp
+
+KEYS = ("H", "g", "C", "l", "u", "lb", "ub")
+
+
+def ocp_qps(B, seed=0, N=30, nu=3):
+    """Random QPs of the planar-arm OCP's shape: n = m = N * nu, cumulative-sum rows."""
+    rng = np.random.default_rng(seed)
+    n = N * nu
+    S = 0.1 * np.kron(np.tril(np.ones((N, N))), np.eye(nu))
+    J = rng.normal(size=(B, 2, nu))
+    JJ = np.einsum("bai,baj->bij", J, J)
+    W = np.einsum("kl,bij->bkilj", np.eye(N), JJ).reshape(B, n, n)
+    H = 0.1 * (S.T @ S + np.einsum("ij,bjk,kl->bil", S.T, W, S)) + 0.01 * np.eye(n)
+    G = rng.normal(size=(B, 10, n)) / np.sqrt(n)
+    H = H + 0.01 * np.einsum("bki,bkj->bij", G, G)
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    zt = rng.uniform(-0.5, 0.5, size=(B, n))
+    g = -np.einsum("bij,bj->bi", H, zt) + 0.01 * rng.normal(size=(B, n))
+    C = np.broadcast_to(S, (B, n, n)).copy()
+    u = np.tile(rng.uniform(0.05, 0.8, size=(B, nu)), (1, N))
+    l = -np.tile(rng.uniform(0.05, 0.8, size=(B, nu)), (1, N))
+    ub = np.full((B, n), np.pi / 16)
+    return dict(H=H, g=g, C=C, l=l, u=u, lb=-ub, ub=ub)
+
+
+def random_qps(B, seed=1, n=30, m=20):
+    """Fully random dense QPs with equalities and infinite bounds."""
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(B, n, n))
+    H = np.einsum("bki,bkj->bij", M, M) / n + 0.1 * np.eye(n)
+    g = rng.normal(size=(B, n))
+    C = rng.normal(size=(B, m, n))
+    z0 = rng.normal(size=(B, n))
+    cz = np.einsum("bij,bj->bi", C, z0)
+    l = cz - rng.uniform(0, 1, size=(B, m))
+    u = cz + rng.uniform(0, 1, size=(B, m))
+    lb = z0 - rng.uniform(0, 2, size=(B, n))
+    ub = z0 + rng.uniform(0, 2, size=(B, n))
+    l[:, :3] = u[:, :3] = cz[:, :3]
+    l[:, 3:6] = -np.inf
+    ub[:, :4] = np.inf
+    return dict(H=H, g=g, C=C, l=l, u=u, lb=lb, ub=ub)
+
+
+def to_qp(d, b=None, dtype=jnp.float64):
+    return QP(*(jnp.asarray(d[k] if b is None else d[k][b], dtype) for k in KEYS))
+
+
+def clarabel_solve(H, g, C, l, u, lb, ub, tol=1e-13):
+    n = g.shape[0]
+    A = np.vstack([C, np.eye(n)])
+    lo, hi = np.concatenate([l, lb]), np.concatenate([u, ub])
+    eq = lo == hi
+    re, rh, rl = (
+        np.where(eq)[0],
+        np.where(~eq & np.isfinite(hi))[0],
+        np.where(~eq & np.isfinite(lo))[0],
+    )
+    Ab = np.vstack([A[re], A[rh], -A[rl]])
+    b = np.concatenate([hi[re], hi[rh], -lo[rl]])
+    cones = ([clarabel.ZeroConeT(len(re))] if len(re) else []) + [
+        clarabel.NonnegativeConeT(len(rh) + len(rl))
+    ]
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = s.tol_ktratio = tol
+    s.max_iter = 500
+    r = clarabel.DefaultSolver(sp.csc_matrix(np.triu(H)), g, sp.csc_matrix(Ab), b, cones, s).solve()
+    assert str(r.status) == "Solved"
+    return np.array(r.x)
+
+
+batched = jax.jit(jax.vmap(solve_qp))
+solve = jax.jit(solve_qp, static_argnames=("max_iter", "tol"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gen", [ocp_qps, random_qps])
+def test_against_clarabel(gen):
+    d = gen(200)
+    sol = batched(to_qp(d))
+    assert np.all(np.asarray(sol.status) == QPStatus.SOLVED)
+    err = [
+        np.max(np.abs(np.asarray(sol.z[b]) - clarabel_solve(*(d[k][b] for k in KEYS))))
+        for b in range(200)
+    ]
+    err = np.asarray(err)
+    print(f"{gen.__name__}: max err {err.max():.2e}, 99th pct {np.quantile(err, 0.99):.2e}")
+    # Known gap: one of 200 random dense QPs (degenerate) ends at ~3e-5; see the report.
+    assert np.quantile(err, 0.99) <= 1e-6
+    assert err.max() <= 1e-4
+
+
+def infeasible_qps():
+    rng = np.random.default_rng(5)
+    n, m = 10, 6
+    base = dict(
+        H=np.eye(n),
+        g=rng.normal(size=n),
+        C=rng.normal(size=(m, n)),
+        l=-np.ones(m),
+        u=np.ones(m),
+        lb=-np.ones(n),
+        ub=np.ones(n),
+    )
+    cases = []
+    c = {k: v.copy() for k, v in base.items()}  # contradicting rows: c'z >= 1 and c'z <= -1
+    c["C"][1] = c["C"][0]
+    c["l"][0], c["u"][1], c["l"][1] = 1.0, -1.0, -np.inf
+    c["lb"][:], c["ub"][:] = -np.inf, np.inf
+    cases.append(c)
+    c = {k: v.copy() for k, v in base.items()}  # box vs row: sum z >= 2n with |z| <= 1
+    c["C"][0] = 1.0
+    c["l"][0], c["u"][0] = 2.0 * n, np.inf
+    cases.append(c)
+    for _ in range(20):  # random: rows C z in [l, u] with l > max of C z over the box
+        c = {k: v.copy() for k, v in base.items()}
+        c["C"] = rng.normal(size=(m, n))
+        i = rng.integers(m)
+        c["l"][i] = np.abs(c["C"][i]).sum() + rng.uniform(0.1, 2.0)
+        c["u"][i] = np.inf
+        cases.append(c)
+    return cases
+
+
+def test_infeasible():
+    for c in infeasible_qps():
+        sol = solve(to_qp(c))
+        assert int(sol.status) == QPStatus.PRIMAL_INFEASIBLE, int(sol.status)
+
+
+def test_nan_and_vmap_isolation():
+    d = random_qps(4)
+    d["g"][1, 0] = np.nan
+    d["H"][2, 0, 0] = np.inf
+    sol = batched(to_qp(d))
+    st = np.asarray(sol.status)
+    assert st[1] == st[2] == QPStatus.NUMERICAL_ERROR
+    assert st[0] == st[3] == QPStatus.SOLVED
+
+
+@pytest.mark.slow
+def test_vmap_equals_loop():
+    d = ocp_qps(256, seed=3)
+    sol = batched(to_qp(d))
+    one = jax.jit(solve_qp)
+    for b in range(0, 256, 8):
+        s = one(to_qp(d, b))
+        np.testing.assert_allclose(np.asarray(sol.z[b]), np.asarray(s.z), atol=1e-9)
+        assert int(sol.status[b]) == int(s.status)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("field", ["g", "l", "u", "lb", "ub", "H", "C"])
+def test_gradients_fd(field):
+    rng = np.random.default_rng(7)
+    n, m = 6, 4
+    M = rng.normal(size=(n, n))
+    d = dict(
+        H=M.T @ M + np.eye(n),
+        g=3 * rng.normal(size=n),
+        C=rng.normal(size=(m, n)),
+        l=-0.5 * np.ones(m),
+        u=0.5 * np.ones(m),
+        lb=-np.ones(n),
+        ub=np.ones(n),
+    )
+    qp = to_qp(d)
+    sol = solve(qp, tol=1e-12)
+    assert int(sol.status) == 0
+    n_act = np.sum(np.abs(np.asarray(jnp.concatenate([sol.y, sol.y_box]))) > 1e-6)
+    assert 0 < n_act < n + m  # active and inactive constraints present
+    w = jnp.asarray(rng.normal(size=n))
+
+    @jax.jit
+    def f(x):
+        s = solve_qp(qp._replace(**{field: x}), tol=1e-12)
+        return jnp.dot(w, s.z) + jnp.sum(s.y**2)
+
+    x0 = getattr(qp, field)
+    grad = jax.grad(f)(x0)
+    v = jnp.asarray(rng.normal(size=x0.shape))
+    if field == "H":
+        v = 0.5 * (v + v.T)
+    h = 1e-6
+    fd = (f(x0 + h * v) - f(x0 - h * v)) / (2 * h)
+    _, jvp = jax.jvp(f, (x0,), (v,))
+    assert abs(jnp.vdot(grad, v) - fd) <= 1e-5 * max(1.0, abs(fd))
+    assert abs(jvp - fd) <= 1e-5 * max(1.0, abs(fd))
+
+
+def test_no_recompile():
+    traces = []
+
+    def f(qp):
+        traces.append(1)
+        return solve_qp(qp)
+
+    jf = jax.jit(f)
+    d = random_qps(2)
+    jf(to_qp(d, 0)).z.block_until_ready()
+    jf(to_qp(d, 1)).z.block_until_ready()
+    assert len(traces) == 1
+
+
+def test_warm_start_and_float32():
+    d = ocp_qps(3, seed=9)
+    qp = to_qp(d, 0)
+    cold = solve(qp)
+    qp2 = qp._replace(g=qp.g * 1.01)
+    c2 = solve(qp2)
+    w2 = jax.jit(lambda q, w: solve_qp(q, warm_start=w))(qp2, cold)
+    assert int(w2.status) == 0
+    assert int(w2.iterations) <= int(c2.iterations)
+    np.testing.assert_allclose(w2.z, c2.z, atol=1e-6)
+    s32 = solve(to_qp(d, 0, jnp.float32))
+    assert s32.z.dtype == jnp.float32 and int(s32.status) == 0
+    np.testing.assert_allclose(np.asarray(s32.z), np.asarray(cold.z), atol=3e-3)
+
+
+def test_bad_input():
+    d = random_qps(1)
+    qp = to_qp(d, 0)
+    with pytest.raises(ValueError, match="qp.H"):
+        solve_qp(qp._replace(H=qp.H[:3]))
+    with pytest.raises(ValueError, match="qp.l"):
+        solve_qp(qp._replace(l=qp.u + 1.0))
+    with pytest.raises(TypeError, match="qp.g"):
+        solve_qp(qp._replace(g=jnp.ones(qp.g.shape, jnp.int32)))
+    with pytest.raises(ValueError, match="warm_start.z"):
+        solve_qp(qp, warm_start=QPSolution(*solve_qp(qp))._replace(z=jnp.zeros(2)))
