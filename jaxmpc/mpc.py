@@ -38,7 +38,7 @@ class MPCSpec(NamedTuple):
     nonlinear_rows: tuple[int, ...] | None = None
     qp_iterations: int = 50
     qp_tol: float = 1e-9
-    sqp_iterations: int = 15
+    sqp_iterations: int = 30
     sqp_tol: float = 1e-7
 
 

@@ -1,0 +1,1 @@
+"""Independent reference solvers (peers) for jaxmpc's OCPs; used by tests and benchmarks."""

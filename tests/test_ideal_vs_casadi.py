@@ -1,0 +1,78 @@
+"""jaxmpc's ideal MPC (OCP 1 by SQP) against an independent CasADi + IPOPT peer.
+
+The peer (`benchmarks/peers/casadi_mpc.py`) writes OCP 1 itself: same cost, terminal weight,
+RK4 nominal model, bounds on x_1..x_N and |u| <= pi/16, horizon 30; IPOPT at tol 1e-10 with
+no bound relaxation. OCP 1 has two nearly equal local optima (they differ in when joint 3
+switches), so the closed loops are compared by accumulated cost, not by input sequences.
+"""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.peers.casadi_mpc import CasadiMPC  # noqa: E402
+from jaxmpc import metrics, tasks  # noqa: E402
+from jaxmpc.controllers import ideal_mpc  # noqa: E402
+from jaxmpc.experiments import closed_loop  # noqa: E402
+from jaxmpc.linearize import rollout  # noqa: E402
+from jaxmpc.mpc import is_usable, reference_window, solve_nonlinear_ocp  # noqa: E402
+from jaxmpc.ocp import Prediction  # noqa: E402
+from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
+
+STEPS = 300
+
+
+@pytest.fixture(scope="module")
+def problem():
+    task = tasks.reaching_task(STEPS)
+    return task, tasks.arm_setup(task.reference)
+
+
+@pytest.mark.slow
+def test_initial_ocp_matches_ipopt(problem):
+    task, setup = problem
+    spec, params = setup.spec, setup.params
+    x0 = jnp.asarray(task.x0)
+    us = jnp.zeros((spec.horizon, spec.nu), x0.dtype)
+    guess = Prediction(rollout(spec.model, x0, us, params.model), us)
+    sol = jax.jit(lambda x0, g, p: solve_nonlinear_ocp(spec, p, x0, g, 0))(x0, guess, params)
+    # At x0 the default 15 SQP iterations stop short of sqp_tol (status SQP_NOT_CONVERGED,
+    # which the controller accepts); the objective has converged far below 1e-6 regardless.
+    assert bool(is_usable(sol.status))
+
+    peer = CasadiMPC(horizon=spec.horizon, delta=spec.delta)
+    window = np.asarray(reference_window(params, 0, spec.horizon + 1))
+    P = np.asarray(spec.terminal(window[-1], params.model, params.Q, params.R).P)
+    u_plan, stats = peer.solve(task.x0, window, P)
+    assert stats["success"], stats["status"]
+    # Both start from zero inputs and land in the same local optimum here.
+    assert float(sol.cost) == pytest.approx(stats["objective"], rel=1e-6)
+    np.testing.assert_allclose(np.asarray(sol.plan.us[0]), u_plan[0], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_ideal_closed_loop_cost_matches_ipopt(problem):
+    task, setup = problem
+    spec, params = setup.spec, setup.params
+    x0 = jnp.asarray(task.x0)
+    w = jnp.zeros((STEPS, 5), x0.dtype)
+    traj = closed_loop(ideal_mpc(spec), analytic_arm_plant(spec.delta))(x0, w, params)
+    Q, R = np.asarray(params.Q), np.asarray(params.R)
+    jax_cost = float(np.sum(metrics.stage_costs(traj, task.reference, Q, R)))
+    assert not np.any(np.asarray(traj.info.fallback))
+
+    peer = CasadiMPC(horizon=spec.horizon, delta=spec.delta, Q=Q, R=R)
+    out = peer.closed_loop(task, STEPS, np.asarray(w))
+    assert all(s == "Solve_Succeeded" for s in out["statuses"]), set(out["statuses"])
+    goal = task.reference[-1, :2]
+    assert np.linalg.norm(out["xs"][-1, :2] - goal) < 1e-3
+    assert np.linalg.norm(np.asarray(traj.xs)[-1, :2] - goal) < 1e-3
+    # Observed: 32.018681552 (jaxmpc) vs 32.018681553 (IPOPT), relative 6e-11.
+    assert jax_cost == pytest.approx(out["cost"], rel=1e-4)
