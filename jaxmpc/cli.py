@@ -169,6 +169,43 @@ def cmd_montecarlo(args):
     return 0
 
 
+def cmd_realtime(args):
+    from .realtime import realtime_study
+
+    dtype = _configure(args)
+    report = _progress(args.quiet)
+    rows = realtime_study(
+        tuple(d / 1e3 for d in args.deltas_ms), args.seconds, args.seed, args.eta1, progress=report
+    )
+    print(f"precision: {dtype}")
+    print(json.dumps(rows, indent=2))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_tables(
+            out,
+            "realtime",
+            rows,
+            "Real-time mode: delays from this machine's solve "
+            f"times, reaching task over {args.seconds} s",
+        )
+    return 0
+
+
+def cmd_bench(args):
+    import runpy
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench.py"
+    if not script.exists():
+        print(
+            f"error: {script} not found (jaxmpc bench runs from a source checkout)", file=sys.stderr
+        )
+        return 2
+    sys.argv = [str(script), *args.bench_args]
+    runpy.run_path(str(script), run_name="__main__")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxmpc", description="Robust tube-based delay-free MPC: the paper's experiments."
@@ -236,12 +273,36 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--out", default=None)
     common(mc)
     mc.set_defaults(func=cmd_montecarlo)
+
+    rt = sub.add_parser(
+        "realtime",
+        help="delays measured from this machine's solve times at "
+        "fast sampling rates, and their effect on the reaching task",
+    )
+    rt.add_argument(
+        "--deltas-ms",
+        type=float,
+        nargs="+",
+        default=[1.0, 2.0, 5.0, 10.0],
+        help="sampling intervals in ms",
+    )
+    rt.add_argument("--seconds", type=float, default=3.0, help="simulated time per run")
+    rt.add_argument("--out", default=None)
+    common(rt)
+    rt.set_defaults(func=cmd_realtime)
+
+    bench = sub.add_parser(
+        "bench",
+        help="run benchmarks/bench.py (source checkout); arguments after 'bench' are passed on",
+    )
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER)
+    bench.set_defaults(func=cmd_bench, steps=1)
     return parser
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "steps", 1) < 1:
+    if args.command != "bench" and args.steps < 1:
         print("error: --steps must be >= 1", file=sys.stderr)
         return 2
     return args.func(args)

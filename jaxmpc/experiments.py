@@ -69,6 +69,7 @@ def run_task(
     repeats: int = 3,
     loops: dict | None = None,
     progress=None,
+    delta: float = arm.PAPER_DELTA,
 ) -> tuple[list[Run], object, object]:
     """Run `task_name` with each controller; returns `(runs, task, setup)`.
 
@@ -76,8 +77,8 @@ def run_task(
     `progress(message)` is called before each controller.
     """
     delays = {**PAPER_DELAYS, **(delays or {})}
-    task = make_task(task_name, steps, horizon)
-    setup = arm_setup(task.reference, eta_1=eta_1, horizon=horizon)
+    task = make_task(task_name, steps, horizon, delta=delta)
+    setup = arm_setup(task.reference, eta_1=eta_1, horizon=horizon, delta=delta)
     plant = analytic_arm_plant(setup.spec.delta)
     loops = {} if loops is None else loops
     w = sample_disturbance(jax.random.key(seed), disturbance, eta_1, steps, arm.NX, jnp.float64)
@@ -87,7 +88,7 @@ def run_task(
         controller = make_controller(name, setup.spec, delays[name], tube)
         if progress is not None:
             progress(f"{task_name}: {controller.name}")
-        key = (controller.name, steps, horizon)
+        key = (controller.name, steps, horizon, delta)
         if key not in loops:
             loops[key] = closed_loop(controller, plant)
         timing = time_call(loops[key], x0, w, setup.params, repeats=repeats)

@@ -8,7 +8,8 @@ only matrix products and `nx x nx` solves, so it runs under `jit`, `vmap` and on
 
 A system with an uncontrollable mode on or outside the unit circle has no stabilizing solution;
 the iteration then diverges and the status says so, with `P` and `K` set to NaN-free zeros
-(scipy's `solve_discrete_are` silently returns a non-solution there). The paper's 5-state arm is
+(`scipy.linalg.solve_discrete_are` then raises or, in older versions, returns a
+non-solution with entries ~1e7). The paper's 5-state arm is
 such a system: `reduced_lqr` solves the DARE on a controllable coordinate subspace and lifts it.
 """
 
@@ -40,7 +41,12 @@ class RiccatiSolution(NamedTuple):
 def solve_dare(
     A: jax.Array, B: jax.Array, Q: jax.Array, R: jax.Array, max_iter: int = 60, tol: float = None
 ) -> RiccatiSolution:
-    """Stabilizing solution of the DARE for `A: (nx, nx)`, `B: (nx, nu)`, `Q >= 0`, `R > 0`."""
+    """Stabilizing solution of the DARE for `A: (nx, nx)`, `B: (nx, nu)`, `Q >= 0`, `R > 0`.
+
+    Needs `(A, B)` stabilizable and `(A, Q^1/2)` detectable (the doubling iteration starts at
+    `Q`; with an unstable mode that `Q` does not see it converges to a non-stabilizing
+    solution). Either failure is reported as `NOT_STABILIZABLE`, never as `SOLVED`.
+    """
     A, B, Q, R = (jnp.asarray(v) for v in (A, B, Q, R))
     nx = _check_square("A", A)
     if B.ndim != 2 or B.shape[0] != nx:

@@ -101,6 +101,8 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     A, B, _ = ocp.model
     N, nx, nu = B.shape
     rows = tuple(range(nx)) if state_rows is None else tuple(state_rows)
+    # Only the symmetric part of a weight enters the cost.
+    ocp = ocp._replace(Q=_sym(ocp.Q), R=_sym(ocp.R), P=_sym(ocp.P))
     X_free, S = prediction_matrices(ocp.model, ocp.x0)
     S_flat = S.reshape(N * nx, N * nu)
     W = jnp.broadcast_to(ocp.Q, (N, nx, nx)).at[N - 1].set(ocp.P)
@@ -139,3 +141,7 @@ def cost(ocp: LQOCP, prediction: Prediction) -> jax.Array:
     stage = jnp.einsum("ki,ij,kj->", dx[:-1], ocp.Q, dx[:-1])
     stage += jnp.einsum("ki,ij,kj->", du, ocp.R, du)
     return stage + dx[-1] @ ocp.P @ dx[-1]
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)

@@ -81,10 +81,13 @@ def tracking_task(
     return Task("tracking", reference[0], reference, steps, tracking_path(np.linspace(0, 1, 200)))
 
 
-def make_task(name: str, steps: int = 300, horizon: int = arm.PAPER_HORIZON, **kwargs) -> Task:
-    """`reaching_task` or `tracking_task` by name."""
+def make_task(
+    name: str, steps: int = 300, horizon: int = arm.PAPER_HORIZON, delta=arm.PAPER_DELTA, **kwargs
+) -> Task:
+    """`reaching_task` or `tracking_task` (at sampling interval `delta`) by name."""
     if name == "reaching":
         return reaching_task(steps, horizon)
+    kwargs["delta"] = delta
     if name == "tracking":
         return tracking_task(steps, horizon, **kwargs)
     raise ValueError(f"task must be one of {TASKS}, got {name!r}")

@@ -35,16 +35,16 @@ class Tube(NamedTuple):
 
 def paper_radius(lam, eta, m):
     """`(lam^m - 1) / (lam - 1) * eta`, with its limit `m eta` at `lam = 1`. `m` may be an
-    array of step counts."""
+    array of step counts. Computed as `expm1(m log1p(d)) / d` (`d = lam - 1`), accurate for
+    every `d != 0`."""
     lam, eta, m = jnp.asarray(lam), jnp.asarray(eta), jnp.asarray(m)
-    dtype = jnp.result_type(lam, eta, jnp.float32)
+    dtype = jnp.promote_types(jnp.result_type(lam, eta), jnp.float32)
     lam, eta, m = lam.astype(dtype), eta.astype(dtype), m.astype(dtype)
-    near_one = jnp.abs(lam - 1.0) < 1e-4
-    safe = jnp.where(near_one, 2.0, lam)
-    geometric = (safe**m - 1.0) / (safe - 1.0)
-    d = lam - 1.0  # second-order expansion of the geometric sum around lam = 1
-    series = m + 0.5 * m * (m - 1.0) * d + m * (m - 1.0) * (m - 2.0) / 6.0 * d**2
-    return jnp.where(near_one, series, geometric) * eta
+    d = lam - 1.0
+    at_one = d == 0.0
+    safe = jnp.where(at_one, 1.0, d)
+    geometric = jnp.expm1(m * jnp.log1p(safe)) / safe
+    return jnp.where(at_one, m, geometric) * eta
 
 
 def spectral_radius(A):

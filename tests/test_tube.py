@@ -1,0 +1,234 @@
+"""Tube radii and tightenings against closed forms, explicit products and brute force."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+from jaxmpc import arm
+from jaxmpc.dynamics import euler
+from jaxmpc.linearize import linearize
+from jaxmpc.lqr import solve_dare
+from jaxmpc.tube import (
+    certified_tube,
+    norm_radius,
+    paper_radius,
+    spectral_radius,
+    support_tightening,
+    terminal_radius,
+    transition_stack,
+    tube_is_consistent,
+)
+
+JORDAN = np.array([[1.0, 1.0], [0.0, 1.0]])
+
+
+def _geometric(lam, m):
+    return sum(lam**i for i in range(m))
+
+
+@pytest.mark.parametrize("lam", [0.5, 2.0, 0.9, 1.0])
+def test_paper_radius_closed_form(lam):
+    m = np.arange(0, 16)
+    eta = 0.3
+    lam = np.float64(lam)  # a strongly typed float64 (Python floats: see the dtype test)
+    expected = np.array([_geometric(lam, k) for k in m]) * eta
+    np.testing.assert_allclose(paper_radius(lam, eta, m), expected, rtol=1e-13, atol=1e-15)
+    if lam == 1.0:
+        np.testing.assert_allclose(paper_radius(lam, eta, m), m * eta, rtol=1e-15)
+
+
+@pytest.mark.parametrize("d", [1e-9, 1e-6, 5e-5, 9.9e-5, 1.01e-4, 1e-3])
+def test_paper_radius_continuous_near_one(d):
+    # Either side of the switch to the series (|lam - 1| < 1e-4), against the direct sum.
+    # The second-order series is off by about (m d)^3 / 24 relative: 1e-8 at m = 60, d = 1e-4.
+    m = np.arange(0, 61)
+    for lam in (np.float64(1.0 - d), np.float64(1.0 + d)):
+        expected = np.array([_geometric(lam, k) for k in m])
+        np.testing.assert_allclose(paper_radius(lam, 1.0, m), expected, rtol=2e-8)
+        np.testing.assert_allclose(paper_radius(lam, 1.0, m[:31]), expected[:31], rtol=2e-9)
+
+
+def test_paper_radius_python_floats_keep_float64():
+    r = paper_radius(0.9, 0.3, 30)
+    assert r.dtype == jnp.float64
+    np.testing.assert_allclose(r, 0.3 * _geometric(0.9, 30), rtol=1e-13)
+
+
+def _explicit_phi(Acl):
+    L, n, _ = Acl.shape
+    Phi = np.zeros((L + 1, L, n, n))
+    for k in range(L + 1):
+        for s in range(k):
+            M = np.eye(n)
+            for j in range(s + 1, k):  # Phi(k, s+1) = Acl_{k-1} ... Acl_{s+1}
+                M = Acl[j] @ M
+            Phi[k, s] = M
+    return Phi
+
+
+def test_transition_stack_equals_explicit_products():
+    rng = np.random.default_rng(0)
+    Acl = rng.normal(size=(6, 3, 3))
+    Phi = np.asarray(jax.jit(transition_stack)(jnp.asarray(Acl)))
+    assert Phi.shape == (7, 6, 3, 3)
+    np.testing.assert_allclose(Phi, _explicit_phi(Acl), rtol=1e-12, atol=1e-12)
+    # Simulated errors agree with e_k = sum_s Phi(k, s+1) d_s (Acl_0 never acts on e_0 = 0).
+    d = rng.normal(size=(6, 3))
+    e = np.zeros(3)
+    for k in range(6):
+        e = Acl[k] @ e + d[k]
+        np.testing.assert_allclose(np.einsum("sij,sj->i", Phi[k + 1], d), e, rtol=1e-12)
+
+
+def test_norm_radius_diagonal_equals_geometric_sum():
+    a = np.array([0.9, -0.5, 0.3])
+    L, eta = 10, 0.2
+    Acl = jnp.broadcast_to(jnp.diag(a), (L, 3, 3))
+    expected = eta * np.array([_geometric(0.9, k) for k in range(L + 1)])
+    r = norm_radius(Acl, eta)
+    np.testing.assert_allclose(r, expected, rtol=1e-13)
+    # For normal A the paper's radius is the same number.
+    lam = spectral_radius(jnp.diag(a))
+    np.testing.assert_allclose(paper_radius(lam, eta, np.arange(L + 1)), r, rtol=1e-12)
+    # A projection onto the second coordinate only sees |-0.5|^i.
+    r2 = norm_radius(Acl, eta, projection=jnp.asarray([[0.0, 1.0, 0.0]]))
+    np.testing.assert_allclose(r2, eta * np.array([_geometric(0.5, k) for k in range(L + 1)]))
+
+
+def test_jordan_block_exceeds_paper_radius_but_not_norm_radius():
+    # A = [[1, 1], [0, 1]]: all eigenvalues 1, so the paper's radius is m eta. But
+    # ||A^i||_2 = (i + sqrt(i^2 + 4)) / 2 grows, and a real disturbance sequence beats m eta.
+    L, eta = 10, 0.1
+    Acl = jnp.broadcast_to(jnp.asarray(JORDAN), (L, 2, 2))
+    i = np.arange(L)
+    expected = eta * np.concatenate([[0.0], np.cumsum((i + np.sqrt(i**2 + 4)) / 2)])
+    r = np.asarray(norm_radius(Acl, eta))
+    np.testing.assert_allclose(r, expected, rtol=1e-13)
+    assert float(spectral_radius(jnp.asarray(JORDAN))) == pytest.approx(1.0, abs=1e-7)
+    paper = np.asarray(paper_radius(1.0, eta, np.arange(L + 1)))
+
+    # The worst case in the direction v of the top left singular vector of A^(L-1):
+    # d_s = eta (A^(L-1-s))' v / ||.||.
+    v = np.linalg.svd(np.linalg.matrix_power(JORDAN, L - 1))[0][:, 0]
+    e = np.zeros(2)
+    for s in range(L):
+        w = np.linalg.matrix_power(JORDAN, L - 1 - s).T @ v
+        d = eta * w / np.linalg.norm(w)
+        assert np.linalg.norm(d) <= eta * (1 + 1e-15)
+        e = JORDAN @ e + d
+    norm_e = np.linalg.norm(e)
+    assert norm_e > 2.5 * paper[L]  # FINDING: the paper's radius is not a bound here
+    assert norm_e <= r[L]
+
+
+def test_arm_euler_linearization_is_non_normal():
+    # The arm's own A (Euler, u != 0): eigenvalues all 1, yet ||A^i|| > 1 grows linearly.
+    params = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS))
+    F = euler(arm.vector_field, arm.PAPER_DELTA)
+    x = arm.state_from_angles(jnp.asarray([2.0, 1.0, 0.5]), params)
+    A = np.asarray(linearize(F, x, jnp.full(3, np.pi / 16), params).A)
+    np.testing.assert_allclose(np.abs(np.linalg.eigvals(A)), 1.0, atol=1e-12)
+    norms = [np.linalg.norm(np.linalg.matrix_power(A, i), 2) for i in (1, 10, 100)]
+    assert norms[0] > 1.0 and norms[2] - 1 > 5 * (norms[1] - 1)
+    r = norm_radius(jnp.broadcast_to(jnp.asarray(A), (30, 5, 5)), 1.0)
+    assert float(r[30]) > float(paper_radius(1.0, 1.0, 30))
+
+
+def _simulate(Acl, ds):
+    """Errors `e_L` for a batch of disturbance sequences `ds: (batch, L, n)`."""
+    e = np.zeros(ds.shape[::2])
+    for k in range(Acl.shape[0]):
+        e = e @ Acl[k].T + ds[:, k]
+    return e
+
+
+def test_support_tightening_scalar_is_exact_by_enumeration():
+    a = np.array([0.3, -1.4, 0.8, 1.1, -0.6, 0.9, 1.2, -0.7, 0.5, 1.3])
+    L, eta = a.size, 0.25
+    Acl = a.reshape(L, 1, 1)
+    h = np.asarray(support_tightening(jnp.asarray(Acl), eta, jnp.asarray([[1.0], [-1.0]])))
+    for k in range(L + 1):
+        closed = eta * sum(abs(np.prod(a[s + 1 : k])) for s in range(k))
+        np.testing.assert_allclose(h[k], [closed, closed], rtol=1e-13)
+    # Every extreme sequence (d_s = +-eta): the best one attains h exactly.
+    signs = np.array(list(itertools.product([-1.0, 1.0], repeat=L)))
+    e = _simulate(Acl, eta * signs[:, :, None])[:, 0]
+    np.testing.assert_allclose(e.max(), h[L, 0], rtol=1e-13)
+    np.testing.assert_allclose(-e.min(), h[L, 1], rtol=1e-13)
+
+
+def test_support_tightening_is_the_sup_over_disturbances():
+    rng = np.random.default_rng(1)
+    L, n, eta = 4, 2, 0.1
+    Acl = rng.normal(size=(L, n, n)) * 0.8
+    directions = np.array([[1.0, 0.0], [0.0, -1.0], [0.6, 0.8], [2.0, 1.0]])
+    h = np.asarray(support_tightening(jnp.asarray(Acl), eta, jnp.asarray(directions)))
+    assert h.shape == (L + 1, 4)
+    np.testing.assert_allclose(h[0], 0.0)
+    # Brute force: random sequences on the sphere ||d_s|| = eta (extreme) and inside the ball.
+    angles = rng.uniform(0, 2 * np.pi, (200_000, L))
+    ds = eta * np.stack([np.cos(angles), np.sin(angles)], -1)
+    ds[100_000:] *= rng.uniform(0, 1, (100_000, L, 1))
+    brute = (_simulate(Acl, ds) @ directions.T).max(axis=0)
+    assert np.all(brute <= h[L] * (1 + 1e-12))
+    assert np.all(brute >= 0.99 * h[L])
+    # The maximizer d_s = eta Phi(k, s+1)' d / ||.|| attains it exactly.
+    Phi = _explicit_phi(Acl)
+    for j, dj in enumerate(directions):
+        rows = np.einsum("sij,i->sj", Phi[L], dj)
+        best = eta * rows / np.linalg.norm(rows, axis=1, keepdims=True)
+        np.testing.assert_allclose(_simulate(Acl, best[None]) @ dj, h[L, j], rtol=1e-12)
+    # Never above ||d|| times the norm radius.
+    r = np.asarray(norm_radius(jnp.asarray(Acl), eta))
+    assert np.all(h <= np.linalg.norm(directions, axis=1) * r[:, None] * (1 + 1e-12))
+
+
+def test_certified_tube_fixed_point():
+    rng = np.random.default_rng(2)
+    Acl = jnp.asarray(rng.normal(size=(8, 3, 3)) * 0.4)
+    eta_w, eta_H, K_norm = 0.01, 0.5, 1.5
+    tube = certified_tube(Acl, eta_w, eta_H, K_norm, iterations=30)
+    unit = norm_radius(Acl, 1.0)
+    gain = 0.5 * eta_H * (1 + K_norm**2)
+    # The fixed point of eta = eta_w + gain (eta r)^2, smaller root, in closed form.
+    rm = float(jnp.max(unit))
+    eta_star = (1 - np.sqrt(1 - 4 * gain * rm**2 * eta_w)) / (2 * gain * rm**2)
+    np.testing.assert_allclose(tube.eta, eta_star, rtol=1e-12)
+    np.testing.assert_allclose(tube.radius, eta_star * unit, rtol=1e-12)
+    assert bool(tube_is_consistent(tube, eta_w, eta_H, K_norm))
+    # Too large a remainder: no fixed point, and the check says so.
+    big = certified_tube(Acl, 10.0, eta_H, K_norm)
+    assert not bool(tube_is_consistent(big, 10.0, eta_H, K_norm))
+
+
+def test_terminal_radius_keeps_inputs_in_box_and_is_tight():
+    delta = arm.PAPER_DELTA
+    params = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS))
+    theta = jnp.asarray([2.0, 1.0, 0.5])
+    T = np.concatenate([np.asarray(arm.position_jacobian(theta, params)), np.eye(3)])
+    Q, R = arm.paper_weights()
+    sol = solve_dare(np.eye(3), delta * np.eye(3), T.T @ Q @ T, R)
+    assert int(sol.status) == 0
+    P_r, K_r = np.asarray(sol.P), np.asarray(sol.K)
+    u_bound = np.array([np.pi / 16, np.pi / 16, np.pi / 32])
+    eps = float(terminal_radius(jnp.asarray(P_r), jnp.asarray(K_r), jnp.asarray(u_bound)))
+    # Boundary points r = eps L^{-T} v, P = L L', v on the unit sphere.
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(100_000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    Lc = np.linalg.cholesky(P_r)
+    r = eps * scipy.linalg.solve_triangular(Lc.T, v.T, lower=False).T
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", r, P_r, r), eps**2, rtol=1e-10)
+    usage = np.abs(r @ K_r.T) / u_bound
+    assert usage.max() <= 1 + 1e-12
+    assert usage.max() >= 0.99
+    # The maximizer of the binding row hits the bound exactly.
+    ratios = [u_bound[j] / np.sqrt(K_r[j] @ np.linalg.solve(P_r, K_r[j])) for j in range(3)]
+    i = int(np.argmin(ratios))
+    r_star = eps * np.linalg.solve(P_r, K_r[i]) / np.sqrt(K_r[i] @ np.linalg.solve(P_r, K_r[i]))
+    np.testing.assert_allclose(r_star @ P_r @ r_star, eps**2, rtol=1e-12)
+    np.testing.assert_allclose(abs(K_r[i] @ r_star), u_bound[i], rtol=1e-12)
