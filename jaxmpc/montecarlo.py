@@ -12,17 +12,25 @@ import numpy as np
 
 from . import arm
 from .controllers import smooth_mpc
+from .distributed import sample_mesh, shard_batched
 from .metrics import constraint_violation
 from .plants.analytic import analytic_arm_plant
 from .simulate import sample_disturbance, simulate
 from .tasks import arm_setup, make_task
 
 
-def batched_closed_loop(controller, plant):
-    """`(x0, ws: (B, T, nx), params) -> Trajectory` with a leading batch axis, jitted."""
-    return jax.jit(
-        jax.vmap(lambda x0, w, params: simulate(controller, plant, x0, w, params), (None, 0, None))
+def batched_closed_loop(controller, plant, devices=None):
+    """`(x0, ws: (B, T, nx), params) -> Trajectory` with a leading batch axis, jitted.
+
+    `devices` (a count, a device list or a `Mesh`) splits the batch over several devices
+    (`distributed.shard_batched`); `None` runs on the default device.
+    """
+    batched = jax.vmap(
+        lambda x0, w, params: simulate(controller, plant, x0, w, params), (None, 0, None)
     )
+    if devices is None:
+        return jax.jit(batched)
+    return shard_batched(batched, sample_mesh(devices), (False, True, False))
 
 
 def disturbance_batch(key, kind, eta_1, samples, steps, nx=arm.NX, dtype=None):
@@ -41,18 +49,27 @@ def constraint_monte_carlo(
     seed: int = 0,
     delay: int = 3,
     chunk: int = 250,
+    devices=None,
 ) -> dict:
     """Fraction of smooth-MPC episodes with any joint-angle or input violation.
 
     Inputs are counted before the actuator clip (`info.saturated`), so a violation there is a
-    real one. Runs in chunks of `chunk` episodes to bound memory.
+    real one. Runs in chunks of `chunk` episodes to bound memory; `devices` shards each
+    chunk over several devices (`chunk` must then be a multiple of their number).
     """
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"samples must be a positive int, got {samples!r}")
+    if devices is not None:
+        n = sample_mesh(devices).devices.size
+        if samples % n or min(chunk, samples) % n:
+            raise ValueError(
+                f"with {n} devices, samples ({samples}) and chunk ({chunk}) must be "
+                f"multiples of {n}"
+            )
     task = make_task(task_name, steps)
     setup = arm_setup(task.reference, eta_1=eta_1)
     controller = smooth_mpc(setup.spec, delay, tube)
-    loop = batched_closed_loop(controller, analytic_arm_plant(setup.spec.delta))
+    loop = batched_closed_loop(controller, analytic_arm_plant(setup.spec.delta), devices)
     lower, upper = np.asarray(setup.params.x_lower)[2:], np.asarray(setup.params.x_upper)[2:]
     x0 = jnp.asarray(task.x0)
     key = jax.random.key(seed)
