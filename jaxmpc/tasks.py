@@ -41,9 +41,10 @@ def _state(theta, params):
     return np.asarray(arm.state_from_angles(jnp.asarray(theta, jnp.float64), params))
 
 
-def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON) -> Task:
-    """Reach (2, 6) from (0, 4) in `steps` samples."""
-    params = arm.paper_params()
+def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON, lengths=None) -> Task:
+    """Reach (2, 6) from (0, 4) in `steps` samples. With other link `lengths` the task keeps
+    the paper's start and goal ANGLES (positions follow from those links)."""
+    params = arm.paper_params() if lengths is None else arm.ArmParams(jnp.asarray(lengths))
     x0 = _state(START_ANGLES, params)
     goal = _state(GOAL_ANGLES, params)
     reference = np.tile(goal, (steps + horizon + 1, 1))
@@ -110,8 +111,10 @@ def arm_setup(
     dtype=jnp.float64,
     bound_samples: int = 20_000,
     seed: int = 0,
+    lengths=arm.PAPER_LENGTHS,
 ) -> ArmSetup:
-    """The paper's MPC problem for a reference `(T_ref, 5)`.
+    """The paper's MPC problem for a reference `(T_ref, 5)` (links `lengths`, default the
+    paper's).
 
     The nominal model is the RK4 (or Euler) discretization of the kinematic model; the plant
     is `arm.exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` (and its Hessian
@@ -131,7 +134,7 @@ def arm_setup(
         raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
     limits = arm.paper_limits()
     Q, R = arm.paper_weights()
-    model_params = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS, dtype))
+    model_params = arm.ArmParams(jnp.asarray(lengths, dtype))
     F = (rk4 if nominal == "rk4" else euler)(arm.vector_field, delta)
     box = Box(*(jnp.asarray(v, dtype) for v in arm.arm_box(limits, model_params)))
     key = jax.random.key(seed)
