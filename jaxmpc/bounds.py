@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import checks
 from .dynamics import DiscreteModel
 
 
@@ -112,7 +113,7 @@ def hessian_block_bounds(
     """Estimates `(eta_xx, eta_xu, eta_uu)` (a `(3,)` value) of the Hessian blocks over `box`,
     for `tube.closed_loop_curvature`."""
     box = check_box(box)
-    _check_sampling(samples, margin)
+    _check_sampling(samples, margin, F, key)
     xs, us = _evaluation_points(key, box, samples)
     values = jax.jit(jax.vmap(lambda x, u, p: hessian_block_norms(F, x, u, p), (0, 0, None)))(
         xs, us, params
@@ -151,7 +152,7 @@ def hessian_bound(
 ) -> SampledBound:
     """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
     box = check_box(box)
-    _check_sampling(samples, margin)
+    _check_sampling(samples, margin, F, key)
     xs, us = _evaluation_points(key, box, samples)
     values = jax.jit(jax.vmap(lambda x, u, p: hessian_norm(F, x, u, p), (0, 0, None)))(
         xs, us, params
@@ -170,7 +171,7 @@ def lipschitz_constants(
 ) -> tuple[SampledBound, SampledBound]:
     """Estimate `(l1, l2)` of Assumption 2 over `box`."""
     box = check_box(box)
-    _check_sampling(samples, margin)
+    _check_sampling(samples, margin, F, key)
     xs, us = _evaluation_points(key, box, samples)
     lx, lu = jax.jit(jax.vmap(lambda x, u, p: jacobian_norms(F, x, u, p), (0, 0, None)))(
         xs, us, params
@@ -193,7 +194,8 @@ def mismatch_bound(
 ) -> SampledBound:
     """Estimate `sup ||F_true - F_model||` over `box` (plant versus nominal model)."""
     box = check_box(box)
-    _check_sampling(samples, margin)
+    _check_sampling(samples, margin, F_true, key)
+    checks.callable_("F_model", F_model)
     xs, us = _evaluation_points(key, box, samples)
     gap = jax.jit(
         jax.vmap(lambda x, u, p: jnp.linalg.norm(F_true(x, u, p) - F_model(x, u, p)), (0, 0, None))
@@ -205,20 +207,24 @@ def mismatch_bound(
 def taylor_remainder_bound(eta_H, dx, du):
     """`1/2 eta_H (dx^2 + du^2)`: the remainder bound for steps `||x - xbar|| <= dx`, `||u -
     ubar|| <= du` around the linearization point."""
+    checks.check_nonnegative(eta_H=eta_H, dx=dx, du=du)
     return 0.5 * eta_H * (dx**2 + du**2)
 
 
 def paper_linearization_bound(omega_norm, eta_H, l1, l2, dx, du):
     """The paper's eq. (linearbound): `||Omega|| + eta_H (l1 dx + l2 du)`."""
+    checks.check_nonnegative(omega_norm=omega_norm, eta_H=eta_H, l1=l1, l2=l2, dx=dx, du=du)
     return omega_norm + eta_H * (l1 * dx + l2 * du)
 
 
 def total_disturbance(eta_1, eta_2):
     """`eta = eta_1 + eta_2`: process disturbance plus linearization error."""
+    checks.check_nonnegative(eta_1=eta_1, eta_2=eta_2)
     return eta_1 + eta_2
 
 
-def _check_sampling(samples, margin):
+def _check_sampling(samples, margin, F=None, key=None):
+    checks.check_sampling_call(F, key)
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"samples must be a positive int, got {samples!r}")
     if not margin >= 0:

@@ -10,12 +10,15 @@ from typing import Any
 
 import jax
 
+from . import checks
+
 VectorField = Callable[[jax.Array, jax.Array, Any], jax.Array]
 DiscreteModel = Callable[[jax.Array, jax.Array, Any], jax.Array]
 
 
 def euler(f: VectorField, delta: float) -> DiscreteModel:
     """Explicit Euler: `F(x, u, p) = x + delta f(x, u, p)` (first order)."""
+    checks.callable_("f", f)
     _check_delta(delta)
 
     def step(x, u, params):
@@ -26,6 +29,7 @@ def euler(f: VectorField, delta: float) -> DiscreteModel:
 
 def rk4(f: VectorField, delta: float, substeps: int = 1) -> DiscreteModel:
     """Classical Runge-Kutta of order 4 over `substeps` equal sub-intervals of `delta`."""
+    checks.callable_("f", f)
     _check_delta(delta)
     if not isinstance(substeps, int) or substeps < 1:
         raise ValueError(f"substeps must be a positive int, got {substeps!r}")

@@ -9,6 +9,7 @@ from typing import Any, NamedTuple
 
 import jax
 
+from . import checks
 from .dynamics import DiscreteModel
 
 
@@ -22,6 +23,7 @@ class AffineModel(NamedTuple):
 
 def linearize(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any) -> AffineModel:
     """Jacobians of `F` at `x: (nx,)`, `u: (nu,)` by forward-mode AD, with the affine term."""
+    checks.check_model_call(F, x, u)
     A, B = jax.jacfwd(F, argnums=(0, 1))(x, u, params)
     c = F(x, u, params) - A @ x - B @ u
     return AffineModel(A, B, c)
@@ -31,11 +33,13 @@ def linearize_trajectory(
     F: DiscreteModel, xs: jax.Array, us: jax.Array, params: Any
 ) -> AffineModel:
     """Stage-wise affine models along `xs: (N, nx)`, `us: (N, nu)`; leaves have a leading `N`."""
+    checks.check_model_call(F, xs, us, "xs", "us", trajectory=True)
     return jax.vmap(linearize, in_axes=(None, 0, 0, None))(F, xs, us, params)
 
 
 def rollout(F: DiscreteModel, x0: jax.Array, us: jax.Array, params: Any) -> jax.Array:
     """States `(N + 1, nx)` of `F` from `x0` under inputs `us: (N, nu)` (row 0 is `x0`)."""
+    checks.check_rollout(F, x0, us)
 
     def body(x, u):
         x_next = F(x, u, params)

@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import checks
 from .dynamics import DiscreteModel
 from .linearize import linearize_trajectory, rollout
 from .lqr import RiccatiSolution
@@ -136,6 +137,7 @@ def solve_linear_ocp(
     warm_start: QPSolution | None = None,
 ) -> OCPSolution:
     """One linearize + condense + QP solve (OCP 2)."""
+    checks.check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
     ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight)
     qp = condense(ocp, spec.state_rows)
     sol = solve_qp(qp, warm_start=warm_start, max_iter=spec.qp_iterations, tol=spec.qp_tol)
@@ -158,6 +160,7 @@ def solve_nonlinear_ocp(
 ) -> OCPSolution:
     """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
     (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop)."""
+    checks.check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
     N = spec.horizon
     dtype = guess.xs.dtype
     x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import checks
 from .linearize import AffineModel
 from .qp import QP
 
@@ -98,6 +99,7 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     (default: all); rows of coordinates that are unbounded can be left out this way.
     """
     check_ocp(ocp)
+    checks.check_lqocp(ocp, state_rows)
     A, B, _ = ocp.model
     N, nx, nu = B.shape
     rows = tuple(range(nx)) if state_rows is None else tuple(state_rows)
@@ -121,8 +123,10 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
 
 def expand(ocp: LQOCP, z: jax.Array) -> Prediction:
     """Predicted states and inputs of the plan `z: (N nu,)` through the OCP's model."""
+    check_ocp(ocp)
     A, B, _ = ocp.model
     N, nx, nu = B.shape
+    checks.as_array("z", z, shape=(N * nu,))
     us = z.reshape(N, nu)
 
     def body(x, inputs):

@@ -9,6 +9,10 @@ parameters) for Monte Carlo. Disturbance samplers draw `(steps, nx)` sequences w
 * `constant`: one random direction on the sphere, held for the whole episode (a bias);
 * `bang_bang`: each coordinate `+-eta_1/sqrt(nx)`, signs random per sample (a vertex of the
   inscribed cube: worst-case-like for box constraints).
+
+Faults (`Faults`, optional): a per-sample schedule of computation overruns, missing or NaN
+measurements and disturbance scaling, threaded to `controller.step` as a
+`controllers.StepFault`; `faults.py` draws random schedules.
 """
 
 from typing import Any, NamedTuple
@@ -16,7 +20,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .controllers import Controller, StepInfo
+from . import checks
+from .controllers import Controller, StepFault, StepInfo
 from .plants.base import Plant
 
 DISTURBANCES = ("uniform_ball", "sphere", "constant", "bang_bang", "zero")
@@ -32,12 +37,51 @@ class Trajectory(NamedTuple):
     info: StepInfo
 
 
+class Faults(NamedTuple):
+    """A fault schedule over `T` samples (leaves with a leading `T`; vmap-able).
+
+    `overrun: (T,) bool`: the plan due at that sample is late (acted on where a plan is due);
+    `measurement_missing: (T,) bool`: the measurement is flagged stale/missing;
+    `measurement_nan: (T,) bool`: the measurement arrives as NaN, unflagged;
+    `disturbance_scale: (T,)`: multiplies the disturbance sample (above 1: larger than the
+    assumed `eta_1`)."""
+
+    overrun: jax.Array
+    measurement_missing: jax.Array
+    measurement_nan: jax.Array
+    disturbance_scale: jax.Array
+
+
+def no_faults(steps: int, dtype=None) -> Faults:
+    """The empty schedule over `steps` samples."""
+    false = jnp.zeros((steps,), bool)
+    return Faults(false, false, false, jnp.ones((steps,), dtype or jnp.zeros(()).dtype))
+
+
+def check_faults(faults: Faults, steps: int) -> None:
+    """`faults` a `Faults` whose leaves have shape `(steps,)`; finite, nonnegative scales."""
+    if not isinstance(faults, Faults):
+        raise TypeError(f"faults: expected a jaxmpc.simulate.Faults or None, got {faults!r}")
+    for name in Faults._fields:
+        value = getattr(faults, name)
+        if jnp.shape(value) != (steps,):
+            raise ValueError(
+                f"faults.{name}: expected shape ({steps},) (one entry per disturbance "
+                f"sample), got {jnp.shape(value)}"
+            )
+    checks.nonnegative("faults.disturbance_scale", faults.disturbance_scale)
+
+
 def sample_disturbance(key, kind: str, eta_1, steps: int, nx: int, dtype=None) -> jax.Array:
     """A `(steps, nx)` disturbance sequence of the given `kind` with `||w_t|| <= eta_1`."""
     if kind not in DISTURBANCES:
         raise ValueError(f"disturbance kind must be one of {DISTURBANCES}, got {kind!r}")
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
+    checks.integer("nx", nx, 1)
+    checks.nonnegative("eta_1", eta_1)
+    if dtype is not None and not jnp.issubdtype(dtype, jnp.floating):
+        raise TypeError(f"dtype: expected a floating dtype, got {dtype!r}")
     dtype = dtype or jnp.zeros(()).dtype
     k1, k2 = jax.random.split(key)
     if kind == "zero":
@@ -56,23 +100,55 @@ def sample_disturbance(key, kind: str, eta_1, steps: int, nx: int, dtype=None) -
 
 
 def simulate(
-    controller: Controller, plant: Plant, x0, disturbances, params, plant_params: Any = None
+    controller: Controller,
+    plant: Plant,
+    x0,
+    disturbances,
+    params,
+    plant_params: Any = None,
+    faults: Faults | None = None,
 ) -> Trajectory:
-    """Run `disturbances.shape[0]` samples of the closed loop from `x0`."""
+    """Run `disturbances.shape[0]` samples of the closed loop from `x0`.
+
+    `faults` (optional, a `Faults` of length `T`) injects faults: disturbances are scaled,
+    measurements replaced by NaN, and `StepFault(overrun, measurement_missing)` is passed to
+    `controller.step(state, x, params, fault)` (without `faults` the step is called with three
+    arguments, as before). `Trajectory.xs` holds the true measured states and `ws` the applied
+    (scaled) disturbances.
+    """
+    if not isinstance(controller, Controller):
+        raise TypeError(
+            f"controller: expected a jaxmpc.Controller, got {type(controller).__name__}"
+        )
+    if not isinstance(plant, Plant):
+        raise TypeError(f"plant: expected a jaxmpc.Plant, got {type(plant).__name__}")
     plant_params = plant.params if plant_params is None else plant_params
-    x0 = jnp.asarray(x0)
+    x0 = checks.as_array("x0", x0)
     if x0.shape != (plant.nx,):
         raise ValueError(f"x0 must have shape ({plant.nx},), got {x0.shape}")
+    checks.finite("x0", x0)
+    disturbances = checks.as_array("disturbances", disturbances)
     if disturbances.ndim != 2 or disturbances.shape[1] != plant.nx:
         raise ValueError(f"disturbances must have shape (T, {plant.nx}), got {disturbances.shape}")
+    checks.finite("disturbances", disturbances)
+    x0, disturbances = jnp.asarray(x0), jnp.asarray(disturbances)
+    if faults is not None:
+        check_faults(faults, disturbances.shape[0])
 
-    def body(carry, w):
+    def body(carry, inputs):
         plant_state, ctrl_state = carry
+        w, fault = inputs
         x = plant.measure(plant_state, plant_params)
-        u, ctrl_state, info = controller.step(ctrl_state, x, params)
+        if fault is None:
+            u, ctrl_state, info = controller.step(ctrl_state, x, params)
+        else:
+            w = w * fault.disturbance_scale.astype(w.dtype)
+            seen = jnp.where(fault.measurement_nan, jnp.full_like(x, jnp.nan), x)
+            step_fault = StepFault(fault.overrun, fault.measurement_missing)
+            u, ctrl_state, info = controller.step(ctrl_state, seen, params, step_fault)
         plant_state = plant.step(plant_state, u, w, plant_params)
-        return (plant_state, ctrl_state), (plant.measure(plant_state, plant_params), u, info)
+        return (plant_state, ctrl_state), (plant.measure(plant_state, plant_params), u, w, info)
 
     init = (plant.init(x0, plant_params), controller.init(x0, params))
-    _, (xs, us, info) = jax.lax.scan(body, init, disturbances)
-    return Trajectory(jnp.concatenate([x0[None], xs]), us, disturbances, info)
+    _, (xs, us, ws, info) = jax.lax.scan(body, init, (disturbances, faults))
+    return Trajectory(jnp.concatenate([x0[None], xs]), us, ws, info)

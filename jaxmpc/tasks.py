@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm
+from . import arm, checks
 from .bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
 from .dynamics import euler, rk4
 from .mpc import MPCParams, MPCSpec
@@ -44,6 +44,7 @@ def _state(theta, params):
 def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON, lengths=None) -> Task:
     """Reach (2, 6) from (0, 4) in `steps` samples. With other link `lengths` the task keeps
     the paper's start and goal ANGLES (positions follow from those links)."""
+    checks.integer("steps", steps, 1), checks.integer("horizon", horizon, 1)
     params = arm.paper_params() if lengths is None else arm.ArmParams(jnp.asarray(lengths))
     x0 = _state(START_ANGLES, params)
     goal = _state(GOAL_ANGLES, params)
@@ -54,7 +55,7 @@ def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON, lengths=No
 def tracking_path(s: np.ndarray) -> np.ndarray:
     """Points `(len(s), 2)` at arc length fraction `s in [0, 1]` of the spliced path."""
     arc, line = math.pi / 2, math.sqrt(2.0)
-    length = arc * s * (arc + line)
+    length = s * (arc + line)
     on_arc = length <= arc
     angle = math.pi - np.minimum(length, arc)  # radius 1: arc length = angle swept
     circle = np.stack([1.0 + np.cos(angle), 4.0 + np.sin(angle)], axis=-1)
@@ -70,6 +71,8 @@ def tracking_task(
     delta: float = arm.PAPER_DELTA,
 ) -> Task:
     """Track the quarter circle and oblique line over `duration` s, sampled every `delta`."""
+    checks.integer("steps", steps, 1), checks.integer("horizon", horizon, 1)
+    checks.positive_float("duration", duration), checks.positive_float("delta", delta)
     params, limits = arm.paper_params(), arm.paper_limits()
     times = np.arange(steps + horizon + 1) * delta
     points = tracking_path(np.clip(times / duration, 0.0, 1.0))
@@ -130,6 +133,7 @@ def arm_setup(
     reference = np.asarray(reference)
     if reference.ndim != 2 or reference.shape[1] != arm.NX:
         raise ValueError(f"reference must have shape (T, {arm.NX}), got {reference.shape}")
+    checks.check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths)
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
         raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
     limits = arm.paper_limits()

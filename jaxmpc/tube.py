@@ -25,6 +25,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import checks
+
 
 class Tube(NamedTuple):
     """`radius: (L + 1,)` certified radii at steps `0..L`; `eta`: the per-step bound used."""
@@ -37,6 +39,7 @@ def paper_radius(lam, eta, m):
     """`(lam^m - 1) / (lam - 1) * eta`, with its limit `m eta` at `lam = 1`. `m` may be an
     array of step counts. Computed as `expm1(m log1p(d)) / d` (`d = lam - 1`), accurate for
     every `d != 0`."""
+    checks.check_nonnegative(lam=lam, eta=eta, m=m)
     lam, eta, m = jnp.asarray(lam), jnp.asarray(eta), jnp.asarray(m)
     dtype = jnp.promote_types(jnp.result_type(lam, eta), jnp.float32)
     lam, eta, m = lam.astype(dtype), eta.astype(dtype), m.astype(dtype)
@@ -76,6 +79,7 @@ def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax
     """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||M Phi(k, s+1)||_2`, `r_0 = 0`.
 
     `projection: (p, n)` (`M`, default `I`) bounds `||M e_k||` instead, e.g. the angles only."""
+    checks.check_tube_call(Acl, projection=projection, eta=eta)
     stack = transition_stack(Acl)
     if projection is not None:
         stack = jnp.einsum("pn,ksnm->kspm", projection, stack)
@@ -93,6 +97,7 @@ def spectral_norm(M: jax.Array) -> jax.Array:
 def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
     """`h: (L + 1, r)`, `h[k, j] = sup d_j' e_k = eta sum_s ||Phi(k, s+1)' d_j||_2` for
     `directions: (r, n)` (rows `d_j`)."""
+    checks.check_tube_call(Acl, directions=directions, eta=eta)
     stack = transition_stack(Acl)
     rows = jnp.einsum("jn,ksnm->ksjm", directions, stack)
     return eta * jnp.sum(jnp.linalg.norm(rows, axis=-1), axis=1)
@@ -108,6 +113,8 @@ def closed_loop_curvature(blocks, K_norm):
     larger than `eta_H (1 + ||K||)^2`, and much smaller than `eta_H (1 + ||K||^2)` when the
     curvature in `u` is small (the arm is linear in `u`: `eta_uu = 0`).
     """
+    checks.as_array("blocks", blocks, shape=(3,))
+    checks.check_nonnegative(blocks=blocks, K_norm=K_norm)
     eta_xx, eta_xu, eta_uu = blocks[0], blocks[1], blocks[2]
     return eta_xx + 2.0 * eta_xu * K_norm + eta_uu * K_norm**2
 
@@ -133,6 +140,8 @@ def certified_tube(
     for small enough tubes). `curvature` (e.g. `closed_loop_curvature`) replaces the factor
     `eta_H (1 + ||K||^2)` when given.
     """
+    checks.check_tube_call(Acl, projection=projection, eta_w=eta_w, eta_H=eta_H, K_norm=K_norm)
+    checks.integer("iterations", iterations, 1)
     gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
     eta = jnp.asarray(eta_w, Acl.dtype)
     unit = norm_radius(Acl, 1.0, projection)

@@ -182,7 +182,10 @@ def test_tracking_path_is_continuous_and_uniform():
     np.testing.assert_allclose(points[-1], [2.0, 6.0], atol=1e-12)
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
     total = math.pi / 2 + math.sqrt(2.0)
-    np.testing.assert_allclose(steps, total / 2000, rtol=1e-3)  # constant speed, no jump
+    # Constant speed: every chord equals the arc length but the one across the corner (the
+    # tangent turns by 45 degrees there, so that chord is a little shorter); no jump.
+    off = np.abs(steps - total / 2000) > 1e-6 * total / 2000
+    assert np.sum(off) <= 1 and np.min(steps) > 0.9 * total / 2000
     corner = tasks.tracking_path(np.array([(math.pi / 2) / total]))[0]
     np.testing.assert_allclose(corner, [1.0, 5.0], atol=1e-12)
     on_arc = s * total <= math.pi / 2
