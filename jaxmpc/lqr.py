@@ -11,9 +11,22 @@ the iteration then diverges and the status says so, with `P` and `K` set to NaN-
 (`scipy.linalg.solve_discrete_are` then raises or, in older versions, returns a
 non-solution with entries ~1e7). The paper's 5-state arm is
 such a system: `reduced_lqr` solves the DARE on a controllable coordinate subspace and lifts it.
+
+Differentiation. The doubling loop is a `lax.while_loop` (forward-differentiable only), so `P`
+carries a `jax.custom_jvp` instead: differentiating `P = Acl' P Acl + Q + K' R K` (Joseph form,
+stationary in `K`) gives the Stein equation of the closed loop `Acl = A + B K`,
+
+    dP - Acl' dP Acl = sym(2 Acl' P (dA + dB K)) + dQ + K' dR K,
+
+solved exactly by one `nx^2 x nx^2` linear solve for `nx <= 12` and by a fixed number of
+doubling steps `X <- X + M' X M, M <- M^2` otherwise. Linear in the tangents, so reverse mode
+works by transposition (`jax.grad`, `jax.vjp`) as well as forward mode, under `jit`/`vmap`. `K`,
+the residual and the status are computed from `P` by ordinary autodiff. Where the solution is
+not stabilizing the tangent is set to zero (the returned `P` is zero there too).
 """
 
 import enum
+import functools
 from typing import NamedTuple
 
 import jax
@@ -60,28 +73,8 @@ def solve_dare(
     A, B, Q, R = (v.astype(dtype) for v in (A, B, Q, R))
     eps = jnp.finfo(dtype).eps
     tol = float(100 * eps) if tol is None else tol
-    eye = jnp.eye(nx, dtype=dtype)
 
-    G0 = B @ jnp.linalg.solve(R, B.T)
-
-    def cond(carry):
-        k, _, _, _, change = carry
-        return (k < max_iter) & (change > tol) & jnp.isfinite(change)
-
-    def body(carry):
-        k, Ak, Gk, Hk, _ = carry
-        W = eye + Gk @ Hk
-        WinvA = jnp.linalg.solve(W, Ak)
-        WinvG = jnp.linalg.solve(W, Gk)
-        A_next = Ak @ WinvA
-        G_next = Gk + Ak @ WinvG @ Ak.T
-        H_next = Hk + Ak.T @ Hk @ WinvA
-        G_next, H_next = _sym(G_next), _sym(H_next)
-        change = jnp.max(jnp.abs(H_next - Hk)) / (1.0 + jnp.max(jnp.abs(H_next)))
-        return k + 1, A_next, G_next, H_next, change
-
-    init = (0, A, _sym(G0), _sym(Q), jnp.asarray(jnp.finfo(dtype).max, dtype))
-    iterations, _, _, P, change = jax.lax.while_loop(cond, body, init)
+    P, iterations, change = _doubling(A, B, Q, R, max_iter, tol)
 
     S = R + B.T @ P @ B
     K = -jnp.linalg.solve(S, B.T @ P @ A)
@@ -125,6 +118,87 @@ def reduced_lqr(A, B, Q, R, T, S, max_iter: int = 60) -> RiccatiSolution:
         raise ValueError(f"T must be (nx, nr) and S (nr, nx); got T {T.shape}, S {S.shape}")
     reduced = solve_dare(S @ A @ T, S @ B, T.T @ Q @ T, R, max_iter=max_iter)
     return reduced._replace(P=S.T @ reduced.P @ S, K=reduced.K @ S)
+
+
+def _doubling_loop(A, B, Q, R, max_iter, tol):
+    nx = A.shape[0]
+    dtype = A.dtype
+    eye = jnp.eye(nx, dtype=dtype)
+    G0 = B @ jnp.linalg.solve(R, B.T)
+
+    def cond(carry):
+        k, _, _, _, change = carry
+        return (k < max_iter) & (change > tol) & jnp.isfinite(change)
+
+    def body(carry):
+        k, Ak, Gk, Hk, _ = carry
+        W = eye + Gk @ Hk
+        WinvA = jnp.linalg.solve(W, Ak)
+        WinvG = jnp.linalg.solve(W, Gk)
+        A_next = Ak @ WinvA
+        G_next = Gk + Ak @ WinvG @ Ak.T
+        H_next = Hk + Ak.T @ Hk @ WinvA
+        G_next, H_next = _sym(G_next), _sym(H_next)
+        change = jnp.max(jnp.abs(H_next - Hk)) / (1.0 + jnp.max(jnp.abs(H_next)))
+        return k + 1, A_next, G_next, H_next, change
+
+    init = (0, A, _sym(G0), _sym(Q), jnp.asarray(jnp.finfo(dtype).max, dtype))
+    iterations, _, _, P, change = jax.lax.while_loop(cond, body, init)
+    # Float outputs only, so that the custom JVP below needs no float0 tangents.
+    return P, iterations.astype(dtype), change
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
+def _doubling_diff(A, B, Q, R, max_iter, tol):
+    return _doubling_loop(A, B, Q, R, max_iter, tol)
+
+
+@_doubling_diff.defjvp
+def _doubling_jvp(max_iter, tol, primals, tangents):
+    A, B, Q, R = primals
+    dA, dB, dQ, dR = tangents
+    P, iterations, change = _doubling_loop(A, B, Q, R, max_iter, tol)
+    P = jax.lax.stop_gradient(P)
+    K = -jnp.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    Acl = A + B @ K
+    # Only a finite, stabilizing P has a derivative; elsewhere solve a harmless equation.
+    good = jnp.all(jnp.isfinite(P)) & jnp.all(jnp.isfinite(K))
+    good = good & (_power_norm(jnp.where(good, Acl, 0.0), squarings=12) < 1.0)
+    Acl = jnp.where(good, Acl, jnp.zeros_like(Acl))
+    P, K = (jnp.where(good, v, jnp.zeros_like(v)) for v in (P, K))
+    dAcl = dA + dB @ K
+    M = Acl.T @ P @ dAcl
+    rhs = M + M.T + _sym(dQ) + K.T @ _sym(dR) @ K
+    dP = jnp.where(good, solve_stein(Acl, rhs), jnp.zeros_like(rhs))
+    zero = jnp.zeros_like(change)
+    return (P, iterations, change), (dP, zero, zero)
+
+
+def _doubling(A, B, Q, R, max_iter, tol):
+    P, iterations, change = _doubling_diff(A, B, Q, R, max_iter, tol)
+    return P, iterations.astype(jnp.int32), change
+
+
+def solve_stein(Acl: jax.Array, M: jax.Array, doubling_steps: int = 40) -> jax.Array:
+    """`X: (n, n)` solving `X - Acl' X Acl = M` for a Schur-stable `Acl: (n, n)`.
+
+    For `n <= 12` one dense solve of `(I - kron(Acl', Acl')) vec X = vec M`; above, the
+    doubling iteration `X <- X + Acl_j' X Acl_j`, `Acl_{j+1} = Acl_j^2` with a static number
+    of steps (error `~ rho(Acl)^(2^steps)`). Both are linear in `M` and differentiable.
+    """
+    n = Acl.shape[0]
+    if n <= 12:
+        eye = jnp.eye(n * n, dtype=Acl.dtype)
+        # Row-major vec: vec(Acl' X Acl) = kron(Acl', Acl') vec(X).
+        op = eye - jnp.kron(Acl.T, Acl.T)
+        return jnp.linalg.solve(op, M.reshape(-1)).reshape(n, n)
+
+    def body(_, carry):
+        X, Aj = carry
+        return X + Aj.T @ X @ Aj, Aj @ Aj
+
+    X, _ = jax.lax.fori_loop(0, doubling_steps, body, (M, Acl))
+    return X
 
 
 def _power_norm(M, squarings):

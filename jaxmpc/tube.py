@@ -91,7 +91,14 @@ def spectral_norm(M: jax.Array) -> jax.Array:
     (cheaper than an SVD for the small blocks here)."""
     p, n = M.shape[-2:]
     gram = M @ jnp.swapaxes(M, -1, -2) if p <= n else jnp.swapaxes(M, -1, -2) @ M
-    return jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(gram)[..., -1], 0.0))
+    return _safe_sqrt(jnp.linalg.eigvalsh(gram)[..., -1])
+
+
+def _safe_sqrt(x):
+    """`sqrt(max(x, 0))` with a zero (not NaN) derivative at 0: the transition blocks of
+    steps not yet reached are exactly zero."""
+    positive = x > 0.0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
 def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
@@ -100,7 +107,7 @@ def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
     checks.check_tube_call(Acl, directions=directions, eta=eta)
     stack = transition_stack(Acl)
     rows = jnp.einsum("jn,ksnm->ksjm", directions, stack)
-    return eta * jnp.sum(jnp.linalg.norm(rows, axis=-1), axis=1)
+    return eta * jnp.sum(_safe_sqrt(jnp.sum(rows**2, axis=-1)), axis=1)
 
 
 def closed_loop_curvature(blocks, K_norm):
