@@ -43,7 +43,7 @@ def test_run_tiny_reaching_end_to_end(tmp_path, capsys):
     assert code == 0
     out = capsys.readouterr().out
     assert "precision: float64" in out and "delay 3 samples" in out
-    report = json.loads(out[out.index("{") :])
+    report = json.loads(out[out.index("{") : out.rindex("}") + 1])
     assert report["solves"] == 3 and report["input_violation_samples"] == 0
     assert report["final_position_error"] < 2.9  # it moved towards the goal from 2.83 m away
     assert (tmp_path / "reaching-smooth.png").stat().st_size > 10_000

@@ -50,7 +50,9 @@ def test_closed_loop_gradient_matches_central_differences(problem):
     grad = jax.jit(jax.grad(objective))(theta)
     ad = sum(jnp.sum(g * v) for g, v in zip(grad, d, strict=True))
     f = jax.jit(objective)
-    h = 1e-4
+    # A constraint turns active within ~1e-4 of this point along d (central differences with
+    # h >= 1e-4 straddle that kink and settle 1.3% away): keep the step inside the smooth piece.
+    h = 1e-5
     fd = (
         f(jax.tree.map(lambda a, v: a + h * v, theta, d))
         - f(jax.tree.map(lambda a, v: a - h * v, theta, d))
