@@ -102,6 +102,15 @@ def _spectral(M):
     return jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(gram)[..., -1], 0.0))
 
 
+def _sampled_max(pointwise, params, box, key, samples, margin) -> SampledBound:
+    """Evaluate `pointwise(x, u, params)` on the box's sample points (jitted, vmapped) and
+    return its largest value (per output entry) times `1 + margin`."""
+    xs, us = _evaluation_points(key, box, samples)
+    values = jax.jit(jax.vmap(pointwise, (0, 0, None)))(xs, us, params)
+    top = jnp.max(values, axis=0)
+    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+
+
 def hessian_block_bounds(
     F: DiscreteModel,
     params: Any,
@@ -114,12 +123,9 @@ def hessian_block_bounds(
     for `tube.closed_loop_curvature`."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
-    xs, us = _evaluation_points(key, box, samples)
-    values = jax.jit(jax.vmap(lambda x, u, p: hessian_block_norms(F, x, u, p), (0, 0, None)))(
-        xs, us, params
+    return _sampled_max(
+        lambda x, u, p: hessian_block_norms(F, x, u, p), params, box, key, samples, margin
     )
-    top = jnp.max(values, axis=0)
-    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
 
 
 def jacobian_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any):
@@ -153,12 +159,7 @@ def hessian_bound(
     """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
-    xs, us = _evaluation_points(key, box, samples)
-    values = jax.jit(jax.vmap(lambda x, u, p: hessian_norm(F, x, u, p), (0, 0, None)))(
-        xs, us, params
-    )
-    top = jnp.max(values)
-    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+    return _sampled_max(lambda x, u, p: hessian_norm(F, x, u, p), params, box, key, samples, margin)
 
 
 def lipschitz_constants(
@@ -172,14 +173,11 @@ def lipschitz_constants(
     """Estimate `(l1, l2)` of Assumption 2 over `box`."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
-    xs, us = _evaluation_points(key, box, samples)
-    lx, lu = jax.jit(jax.vmap(lambda x, u, p: jacobian_norms(F, x, u, p), (0, 0, None)))(
-        xs, us, params
+    both = _sampled_max(
+        lambda x, u, p: jnp.stack(jacobian_norms(F, x, u, p)), params, box, key, samples, margin
     )
-    n = int(xs.shape[0])
-    return (
-        SampledBound((1.0 + margin) * jnp.max(lx), jnp.max(lx), margin, n),
-        SampledBound((1.0 + margin) * jnp.max(lu), jnp.max(lu), margin, n),
+    return tuple(
+        SampledBound(both.value[i], both.sampled_max[i], margin, both.samples) for i in (0, 1)
     )
 
 
@@ -196,12 +194,14 @@ def mismatch_bound(
     box = check_box(box)
     _check_sampling(samples, margin, F_true, key)
     checks.callable_("F_model", F_model)
-    xs, us = _evaluation_points(key, box, samples)
-    gap = jax.jit(
-        jax.vmap(lambda x, u, p: jnp.linalg.norm(F_true(x, u, p) - F_model(x, u, p)), (0, 0, None))
-    )(xs, us, params)
-    top = jnp.max(gap)
-    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+    return _sampled_max(
+        lambda x, u, p: jnp.linalg.norm(F_true(x, u, p) - F_model(x, u, p)),
+        params,
+        box,
+        key,
+        samples,
+        margin,
+    )
 
 
 def taylor_remainder_bound(eta_H, dx, du):
