@@ -56,8 +56,8 @@ from bench_scaling import (  # noqa: E402
     stats_of,
 )
 
-from jaxmpc import experiments  # noqa: E402
-from jaxmpc.metrics import stage_costs  # noqa: E402
+from jaxmpc.experiments import paper as experiments  # noqa: E402
+from jaxmpc.experiments.metrics import stage_costs  # noqa: E402
 
 AGREE_TOL = 1e-5  # max |du| against the Clarabel reference
 OCP1_COST_RTOL = 1e-4  # OCP 1: relative objective gap to IPOPT (local optima differ by ~1e-5)
@@ -260,7 +260,7 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
         )
     )
     if qp_bench is not None:
-        from jaxmpc.qp import QP
+        from jaxmpc.solvers.qp import QP
 
         subset = [QP(*(np.array(q[k]) for k in bi.QP_KEYS)) for q in qps[:single_qps]]  # writable
         by_solver = {}

@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc import arm, tasks
-from jaxmpc.controllers import Controller, rollout_with_feedback, smooth_mpc, tightening
-from jaxmpc.experiments import PAPER_DELAYS, closed_loop
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import Controller, rollout_with_feedback, smooth_mpc, tightening
+from jaxmpc.experiments.paper import PAPER_DELAYS, closed_loop
 from jaxmpc.linearize import rollout
 from jaxmpc.mpc import build_ocp, shift_guess, solve_linear_ocp, solve_nonlinear_ocp
 from jaxmpc.ocp import Prediction, condense

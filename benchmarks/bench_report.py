@@ -6,7 +6,7 @@ import json
 import math
 import os
 
-from jaxmpc.experiments import PAPER_TABLE_I
+from jaxmpc.experiments.paper import PAPER_TABLE_I
 
 NAN = float("nan")
 

@@ -28,7 +28,7 @@ def main(argv=None):
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from jaxmpc.montecarlo import constraint_monte_carlo
+    from jaxmpc.experiments.montecarlo import constraint_monte_carlo
 
     device = jax.devices()[0]
     rows = []

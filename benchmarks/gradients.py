@@ -20,8 +20,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from jaxmpc import tasks  # noqa: E402
-from jaxmpc.controllers import _zero_guess, smooth_mpc  # noqa: E402
+from jaxmpc.arm import tasks  # noqa: E402
+from jaxmpc.control.controllers import _zero_guess, smooth_mpc  # noqa: E402
 from jaxmpc.gradients import check_gradient, ocp_solution  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.tuning import (  # noqa: E402

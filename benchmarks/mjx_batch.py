@@ -43,11 +43,11 @@ def main(argv=None) -> dict:
     args = parse(argv)
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
-    from jaxmpc.experiments import make_controller
-    from jaxmpc.mjx_experiments import DISTURBANCE_ETA, mjx_plant, with_eta_1
+    from jaxmpc.arm.tasks import arm_setup, reaching_task
+    from jaxmpc.experiments.mjx import DISTURBANCE_ETA, mjx_plant, with_eta_1
+    from jaxmpc.experiments.paper import make_controller
     from jaxmpc.plants.mjx import randomize_params
     from jaxmpc.simulate import sample_disturbance, simulate
-    from jaxmpc.tasks import arm_setup, reaching_task
 
     dtype = jnp.float32 if args.float32 else jnp.float64
     device = jax.devices()[0]

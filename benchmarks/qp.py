@@ -1,4 +1,4 @@
-"""Benchmark jaxmpc.qp.solve_qp against OSQP, Clarabel, DAQP and ProxQP on the same QPs.
+"""Benchmark jaxmpc.solvers.qp.solve_qp against OSQP, Clarabel, DAQP and ProxQP on the same QPs.
 
 Run from the repo root: ``python benchmarks/qp.py --quick``.  Writes
 benchmarks/results/qp.json and qp.md.  ``benchmark_solvers(qps, repeats)`` takes any list of
@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from test_qp import KEYS, clarabel_solve, ocp_qps  # noqa: E402
 
-from jaxmpc.qp import QP, solve_qp  # noqa: E402
+from jaxmpc.solvers.qp import QP, solve_qp  # noqa: E402
 
 AGREE_TOL = 1e-5
 

@@ -21,8 +21,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
-from jaxmpc import tasks  # noqa: E402
-from jaxmpc.controllers import smooth_mpc  # noqa: E402
+from jaxmpc.arm import tasks  # noqa: E402
+from jaxmpc.control.controllers import smooth_mpc  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.tuning import (  # noqa: E402
     TunableWeights,

@@ -6,6 +6,9 @@ its inputs (float32 by default in JAX; call `jax.config.update("jax_enable_x64",
 for float64) and every result carries that dtype.
 """
 
+from .arm.tasks import arm_setup as arm_setup
+from .arm.tasks import reaching_task as reaching_task
+from .arm.tasks import tracking_task as tracking_task
 from .bounds import Box as Box
 from .bounds import hessian_block_bounds as hessian_block_bounds
 from .bounds import hessian_bound as hessian_bound
@@ -14,21 +17,17 @@ from .bounds import mismatch_bound as mismatch_bound
 from .bounds import paper_linearization_bound as paper_linearization_bound
 from .bounds import taylor_remainder_bound as taylor_remainder_bound
 from .bounds import total_disturbance as total_disturbance
-from .controllers import Controller as Controller
-from .controllers import StepInfo as StepInfo
-from .controllers import ideal_mpc as ideal_mpc
-from .controllers import smooth_mpc as smooth_mpc
-from .controllers import time_triggered_mpc as time_triggered_mpc
+from .control.controllers import Controller as Controller
+from .control.controllers import StepInfo as StepInfo
+from .control.controllers import ideal_mpc as ideal_mpc
+from .control.controllers import smooth_mpc as smooth_mpc
+from .control.controllers import time_triggered_mpc as time_triggered_mpc
 from .dynamics import euler as euler
 from .dynamics import rk4 as rk4
 from .linearize import AffineModel as AffineModel
 from .linearize import linearize as linearize
 from .linearize import linearize_trajectory as linearize_trajectory
 from .linearize import rollout as rollout
-from .lqr import RiccatiSolution as RiccatiSolution
-from .lqr import RiccatiStatus as RiccatiStatus
-from .lqr import reduced_lqr as reduced_lqr
-from .lqr import solve_dare as solve_dare
 from .mpc import MPCParams as MPCParams
 from .mpc import MPCSpec as MPCSpec
 from .mpc import OCPSolution as OCPSolution
@@ -39,18 +38,19 @@ from .ocp import LQOCP as LQOCP
 from .ocp import Prediction as Prediction
 from .ocp import condense as condense
 from .ocp import expand as expand
+from .plant import Plant as Plant
 from .plants.analytic import analytic_arm_plant as analytic_arm_plant
-from .plants.base import Plant as Plant
-from .qp import QP as QP
-from .qp import QPSolution as QPSolution
-from .qp import QPStatus as QPStatus
-from .qp import solve_qp as solve_qp
 from .simulate import Trajectory as Trajectory
 from .simulate import sample_disturbance as sample_disturbance
 from .simulate import simulate as simulate
-from .tasks import arm_setup as arm_setup
-from .tasks import reaching_task as reaching_task
-from .tasks import tracking_task as tracking_task
+from .solvers.lqr import RiccatiSolution as RiccatiSolution
+from .solvers.lqr import RiccatiStatus as RiccatiStatus
+from .solvers.lqr import reduced_lqr as reduced_lqr
+from .solvers.lqr import solve_dare as solve_dare
+from .solvers.qp import QP as QP
+from .solvers.qp import QPSolution as QPSolution
+from .solvers.qp import QPStatus as QPStatus
+from .solvers.qp import solve_qp as solve_qp
 from .tube import Tube as Tube
 from .tube import certified_tube as certified_tube
 from .tube import closed_loop_curvature as closed_loop_curvature

@@ -24,7 +24,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import checks
+from . import _checks as checks
 from .dynamics import DiscreteModel
 
 

@@ -40,8 +40,8 @@ def _write_tables(out: Path, name: str, rows: list[dict], title: str):
 
 
 def cmd_demo(args):
-    from .experiments import CONTROLLERS, run_task, table_one
-    from .plots import task_figure
+    from .experiments.paper import CONTROLLERS, run_task, table_one
+    from .experiments.plots import task_figure
 
     dtype = _configure(args)
     report = _progress(args.quiet)
@@ -107,8 +107,8 @@ def cmd_demo(args):
 
 
 def cmd_run(args):
-    from .experiments import run_task
-    from .plots import task_figure
+    from .experiments.paper import run_task
+    from .experiments.plots import task_figure
 
     dtype = _configure(args)
     report = _progress(args.quiet)
@@ -140,7 +140,7 @@ def cmd_run(args):
 
 
 def _measured_delay(args, report):
-    from .realtime import measured_delay
+    from .experiments.realtime import measured_delay
 
     m, seconds = measured_delay(args.controller, args.task, args.steps)
     report(f"measured solve time {1e3 * seconds:.2f} ms -> delay {m} samples at 0.1 s")
@@ -148,7 +148,7 @@ def _measured_delay(args, report):
 
 
 def cmd_montecarlo(args):
-    from .montecarlo import constraint_monte_carlo
+    from .experiments.montecarlo import constraint_monte_carlo
 
     dtype = _configure(args)
     report = _progress(args.quiet)
@@ -170,7 +170,7 @@ def cmd_montecarlo(args):
 
 
 def cmd_realtime(args):
-    from .realtime import realtime_study
+    from .experiments.realtime import realtime_study
 
     dtype = _configure(args)
     report = _progress(args.quiet)

@@ -10,7 +10,7 @@ from typing import Any
 
 import jax
 
-from . import checks
+from . import _checks as checks
 
 VectorField = Callable[[jax.Array, jax.Array, Any], jax.Array]
 DiscreteModel = Callable[[jax.Array, jax.Array, Any], jax.Array]

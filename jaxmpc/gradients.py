@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from .mpc import MPCParams, MPCSpec, OCPSolution, solve_linear_ocp
 from .ocp import LQOCP, Prediction, condense, expand
-from .qp import QPSolution, solve_qp
+from .solvers.qp import QPSolution, solve_qp
 
 __all__ = ["GradientCheck", "LQOCPSolution", "check_gradient", "ocp_solution", "solve_lqocp"]
 

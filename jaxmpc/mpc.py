@@ -16,13 +16,14 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from . import checks
+from . import _checks as checks
 from .dynamics import DiscreteModel
 from .linearize import linearize_trajectory, rollout
-from .lqr import RiccatiSolution
-from .ocp import LQOCP, Prediction, condense, cost, expand
-from .qp import QPSolution, solve_qp
+from .ocp import LQOCP, Prediction, check_prediction, condense, cost, expand
+from .solvers.lqr import RiccatiSolution
+from .solvers.qp import QPSolution, solve_qp
 
 
 class MPCSpec(NamedTuple):
@@ -137,7 +138,7 @@ def solve_linear_ocp(
     warm_start: QPSolution | None = None,
 ) -> OCPSolution:
     """One linearize + condense + QP solve (OCP 2)."""
-    checks.check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
+    check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
     ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight)
     qp = condense(ocp, spec.state_rows)
     sol = solve_qp(qp, warm_start=warm_start, max_iter=spec.qp_iterations, tol=spec.qp_tol)
@@ -160,7 +161,7 @@ def solve_nonlinear_ocp(
 ) -> OCPSolution:
     """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
     (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop)."""
-    checks.check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
+    check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
     N = spec.horizon
     dtype = guess.xs.dtype
     x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight
@@ -195,3 +196,95 @@ def is_usable(status) -> jax.Array:
     """Whether a plan may be applied: every QP solved (the SQP may stop short of its
     tolerance: each iterate is feasible for its linearization)."""
     return (status == OCPStatus.SOLVED) | (status == OCPStatus.SQP_NOT_CONVERGED)
+
+
+# Argument checks ----------------------------------------------------------------------
+
+
+def check_spec(spec) -> None:
+    """An `mpc.MPCSpec` with consistent static fields."""
+    if not isinstance(spec, MPCSpec):
+        raise TypeError(f"spec: expected a jaxmpc.MPCSpec, got {type(spec).__name__}")
+    checks.callable_("spec.model", spec.model)
+    checks.callable_("spec.terminal", spec.terminal)
+    checks.integer("spec.horizon", spec.horizon, 1)
+    checks.integer("spec.nx", spec.nx, 1)
+    checks.integer("spec.nu", spec.nu, 1)
+    checks.positive_float("spec.delta", spec.delta)
+    checks.integer("spec.qp_iterations", spec.qp_iterations, 1)
+    checks.integer("spec.sqp_iterations", spec.sqp_iterations, 1)
+    checks.positive_float("spec.qp_tol", spec.qp_tol)
+    checks.positive_float("spec.sqp_tol", spec.sqp_tol)
+    for field in ("state_rows", "nonlinear_rows"):
+        rows = getattr(spec, field)
+        if rows is None and field == "nonlinear_rows":
+            continue
+        if not isinstance(rows, tuple) or not all(
+            isinstance(r, int) and not isinstance(r, bool) for r in rows
+        ):
+            raise TypeError(f"spec.{field}: expected a tuple of ints, got {rows!r}")
+        if any(not 0 <= r < spec.nx for r in rows) or len(set(rows)) != len(rows):
+            raise ValueError(
+                f"spec.{field}: expected distinct state indices in [0, {spec.nx}), got {rows!r}"
+            )
+
+
+def check_delay(delay, horizon: int) -> None:
+    """`1 <= delay <= horizon`, a static int."""
+    checks.integer("delay", delay, 1, horizon)
+
+
+def check_params(spec, params) -> None:
+    """An `mpc.MPCParams` whose arrays fit `spec`: shapes always, values where concrete."""
+    if not isinstance(params, MPCParams):
+        raise TypeError(f"params: expected a jaxmpc.MPCParams, got {type(params).__name__}")
+    nx, nu = spec.nx, spec.nu
+    checks.as_array("params.Q", params.Q, shape=(nx, nx))
+    checks.as_array("params.R", params.R, shape=(nu, nu))
+    for name, n in (("x_lower", nx), ("x_upper", nx), ("u_lower", nu), ("u_upper", nu)):
+        checks.as_array(f"params.{name}", getattr(params, name), shape=(n,))
+    checks.as_array("params.reference", params.reference, shape=(None, nx))
+    if np.shape(params.reference)[0] < 1:
+        raise ValueError("params.reference: expected at least one row, got shape (0, nx)")
+    checks.as_array("params.curvature", params.curvature, shape=(3,))
+    checks.semidefinite("params.Q", params.Q)
+    checks.semidefinite("params.R", params.R, definite=True)
+    checks.ordered("params.x_lower", params.x_lower, "params.x_upper", params.x_upper)
+    checks.ordered(
+        "params.u_lower", params.u_lower, "params.u_upper", params.u_upper, allow_inf=False
+    )
+    checks.finite("params.reference", params.reference)
+    checks.scalar("params.eta_w", params.eta_w, 0.0)
+    checks.scalar("params.eta_H", params.eta_H, 0.0)
+    checks.nonnegative("params.curvature", params.curvature)
+    if checks.is_concrete(params.model):
+        for i, leaf in enumerate(jax.tree.leaves(params.model)):
+            if hasattr(leaf, "dtype") and jnp.issubdtype(leaf.dtype, jnp.inexact):
+                checks.finite(f"params.model (leaf {i})", leaf)
+
+
+def check_state(name: str, x, nx: int) -> Any:
+    """A floating `(nx,)` state; finite where concrete."""
+    x = checks.as_array(name, x, shape=(nx,))
+    checks.finite(name, x)
+    return x
+
+
+def check_initial_state(spec, params, x0) -> None:
+    """`x0: (nx,)` finite and inside the state bounds on `spec.state_rows`."""
+    check_state("x0", x0, spec.nx)
+    checks.inside("x0", x0, params.x_lower, params.x_upper, spec.state_rows)
+
+
+def check_ocp_call(spec, params, x0, guess, t, x_tight=None, u_tight=None) -> None:
+    """Arguments of `mpc.solve_linear_ocp` / `solve_nonlinear_ocp`."""
+    check_spec(spec)
+    check_params(spec, params)
+    check_state("x0", x0, spec.nx)
+    check_prediction("guess", guess, spec.horizon, spec.nx, spec.nu)
+    if np.ndim(t) != 0:
+        raise ValueError(f"t: expected a scalar sample index, got shape {np.shape(t)}")
+    for name, value, n in (("x_tight", x_tight, spec.nx), ("u_tight", u_tight, spec.nu)):
+        if value is not None:
+            checks.as_array(name, value, shape=(spec.horizon, n))
+            checks.nonnegative(name, value)

@@ -17,10 +17,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from . import checks
+from . import _checks as checks
 from .linearize import AffineModel
-from .qp import QP
+from .solvers.qp import QP
 
 
 class LQOCP(NamedTuple):
@@ -99,7 +100,7 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     (default: all); rows of coordinates that are unbounded can be left out this way.
     """
     check_ocp(ocp)
-    checks.check_lqocp(ocp, state_rows)
+    check_lqocp(ocp, state_rows)
     A, B, _ = ocp.model
     N, nx, nu = B.shape
     rows = tuple(range(nx)) if state_rows is None else tuple(state_rows)
@@ -149,3 +150,45 @@ def cost(ocp: LQOCP, prediction: Prediction) -> jax.Array:
 
 def _sym(M):
     return 0.5 * (M + M.T)
+
+
+# Argument checks ----------------------------------------------------------------------
+
+
+def check_prediction(name: str, guess, N: int, nx: int, nu: int) -> None:
+    if not isinstance(guess, Prediction):
+        raise TypeError(f"{name}: expected a jaxmpc.Prediction, got {type(guess).__name__}")
+    checks.as_array(f"{name}.xs", guess.xs, shape=(N + 1, nx))
+    checks.as_array(f"{name}.us", guess.us, shape=(N, nu))
+    checks.finite(f"{name}.xs", guess.xs)
+    checks.finite(f"{name}.us", guess.us)
+
+
+def check_lqocp(ocp, state_rows=None) -> None:
+    """Values of an `ocp.LQOCP` (shapes are `ocp.check_ocp`'s): finite data, `Q, P >= 0`,
+    `R > 0`, ordered bounds, valid `state_rows`."""
+    if not isinstance(ocp, LQOCP):
+        raise TypeError(f"ocp: expected a jaxmpc.LQOCP, got {type(ocp).__name__}")
+    for name in ("A", "B", "c"):
+        checks.as_array(f"ocp.model.{name}", getattr(ocp.model, name))
+    for name in ("Q", "R", "P", "x0", "x_ref", "u_ref", "x_lower", "x_upper", "u_lower", "u_upper"):
+        checks.as_array(f"ocp.{name}", getattr(ocp, name))
+    nx = np.shape(ocp.model.A)[-1] if np.ndim(ocp.model.A) == 3 else None
+    if state_rows is not None:
+        rows = tuple(state_rows)
+        if not all(isinstance(r, int | np.integer) and not isinstance(r, bool) for r in rows):
+            raise TypeError(f"state_rows: expected a tuple of ints, got {state_rows!r}")
+        if nx is not None and any(not 0 <= r < nx for r in rows):
+            raise ValueError(f"state_rows: expected indices in [0, {nx}), got {state_rows!r}")
+    for name in ("A", "B", "c"):
+        checks.finite(f"ocp.model.{name}", getattr(ocp.model, name))
+    for name in ("x0", "x_ref", "u_ref"):
+        checks.finite(f"ocp.{name}", getattr(ocp, name))
+    if np.ndim(ocp.Q) == 2:
+        checks.semidefinite("ocp.Q", ocp.Q)
+    if np.ndim(ocp.P) == 2:
+        checks.semidefinite("ocp.P", ocp.P)
+    if np.ndim(ocp.R) == 2:
+        checks.semidefinite("ocp.R", ocp.R, definite=True)
+    checks.ordered("ocp.x_lower", ocp.x_lower, "ocp.x_upper", ocp.x_upper)
+    checks.ordered("ocp.u_lower", ocp.u_lower, "ocp.u_upper", ocp.u_upper)

@@ -20,9 +20,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import checks
-from .controllers import Controller, StepFault, StepInfo
-from .plants.base import Plant
+from . import _checks as checks
+from .control.controllers import Controller, StepFault, StepInfo
+from .plant import Plant
 
 DISTURBANCES = ("uniform_ball", "sphere", "constant", "bang_bang", "zero")
 

@@ -24,8 +24,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from . import checks
+from . import _checks as checks
 
 
 class Tube(NamedTuple):
@@ -79,7 +80,7 @@ def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax
     """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||M Phi(k, s+1)||_2`, `r_0 = 0`.
 
     `projection: (p, n)` (`M`, default `I`) bounds `||M e_k||` instead, e.g. the angles only."""
-    checks.check_tube_call(Acl, projection=projection, eta=eta)
+    check_tube_call(Acl, projection=projection, eta=eta)
     stack = transition_stack(Acl)
     if projection is not None:
         stack = jnp.einsum("pn,ksnm->kspm", projection, stack)
@@ -104,7 +105,7 @@ def _safe_sqrt(x):
 def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
     """`h: (L + 1, r)`, `h[k, j] = sup d_j' e_k = eta sum_s ||Phi(k, s+1)' d_j||_2` for
     `directions: (r, n)` (rows `d_j`)."""
-    checks.check_tube_call(Acl, directions=directions, eta=eta)
+    check_tube_call(Acl, directions=directions, eta=eta)
     stack = transition_stack(Acl)
     rows = jnp.einsum("jn,ksnm->ksjm", directions, stack)
     return eta * jnp.sum(_safe_sqrt(jnp.sum(rows**2, axis=-1)), axis=1)
@@ -147,7 +148,7 @@ def certified_tube(
     for small enough tubes). `curvature` (e.g. `closed_loop_curvature`) replaces the factor
     `eta_H (1 + ||K||^2)` when given.
     """
-    checks.check_tube_call(Acl, projection=projection, eta_w=eta_w, eta_H=eta_H, K_norm=K_norm)
+    check_tube_call(Acl, projection=projection, eta_w=eta_w, eta_H=eta_H, K_norm=K_norm)
     checks.integer("iterations", iterations, 1)
     gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
     eta = jnp.asarray(eta_w, Acl.dtype)
@@ -173,3 +174,25 @@ def terminal_radius(P_reduced: jax.Array, K_reduced: jax.Array, u_bound: jax.Arr
     Pinv_k = jnp.linalg.solve(P_reduced, K_reduced.T)  # (nr, nu)
     spread = jnp.sqrt(jnp.sum(K_reduced.T * Pinv_k, axis=0))
     return jnp.min(u_bound / spread)
+
+
+# Argument checks ----------------------------------------------------------------------
+
+
+def check_transitions(name: str, Acl) -> None:
+    """`Acl: (L, n, n)` finite."""
+    Acl = checks.as_array(name, Acl, ndim=3)
+    if Acl.shape[1] != Acl.shape[2]:
+        raise ValueError(f"{name}: expected shape (L, n, n), got {Acl.shape}")
+    checks.finite(name, Acl)
+
+
+def check_tube_call(Acl, projection=None, directions=None, **scalars) -> None:
+    """`Acl: (L, n, n)`, `projection: (p, n)`, `directions: (r, n)`, nonnegative scalars."""
+    check_transitions("Acl", Acl)
+    n = np.shape(Acl)[-1]
+    for name, value in (("projection", projection), ("directions", directions)):
+        if value is not None:
+            checks.as_array(name, value, shape=(None, n))
+            checks.finite(name, value)
+    checks.check_nonnegative(**{k: v for k, v in scalars.items() if v is not None})

@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
-from .controllers import Controller
+from .control.controllers import Controller
 from .mpc import MPCParams
-from .plants.base import Plant
+from .plant import Plant
 from .simulate import Trajectory, sample_disturbance, simulate
 
 __all__ = [

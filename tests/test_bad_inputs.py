@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import jaxmpc
-from jaxmpc import arm, tasks
-from jaxmpc.controllers import StepFault
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import StepFault
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import no_faults
 

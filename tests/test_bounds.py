@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import arm
+from jaxmpc.arm import model as arm
 from jaxmpc.bounds import (
     Box,
     check_box,

@@ -7,10 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import arm, metrics, mpc, tasks
-from jaxmpc.controllers import ideal_mpc, smooth_mpc, time_triggered_mpc
-from jaxmpc.experiments import closed_loop
-from jaxmpc.montecarlo import batched_closed_loop, disturbance_batch
+from jaxmpc import mpc
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import ideal_mpc, smooth_mpc, time_triggered_mpc
+from jaxmpc.experiments import metrics
+from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
+from jaxmpc.experiments.paper import closed_loop
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import sample_disturbance, simulate
 
@@ -61,7 +64,7 @@ def test_time_triggered_applies_each_plan_m_samples_late(reaching, plant):
 
 
 def _zero_guess(setup, x0):
-    from jaxmpc.controllers import _zero_guess
+    from jaxmpc.control.controllers import _zero_guess
 
     return _zero_guess(setup.spec, setup.params, x0)
 

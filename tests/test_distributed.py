@@ -17,9 +17,9 @@ SCRIPT = textwrap.dedent(
     import json, jax, numpy as np, jax.numpy as jnp
     jax.config.update("jax_enable_x64", True)
     assert len(jax.devices()) == 4, jax.devices()
-    from jaxmpc import tasks
-    from jaxmpc.controllers import time_triggered_mpc
-    from jaxmpc.montecarlo import batched_closed_loop, disturbance_batch
+    from jaxmpc.arm import tasks
+    from jaxmpc.control.controllers import time_triggered_mpc
+    from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
     from jaxmpc.plants.analytic import analytic_arm_plant
     # The cheapest controller to compile; sharding treats every batched loop the same way.
     task = tasks.reaching_task(12, 5)

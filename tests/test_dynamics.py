@@ -9,7 +9,8 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from jaxmpc import arm, tasks
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
 from jaxmpc.dynamics import euler, rk4
 
 PARAMS = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS, jnp.float64))

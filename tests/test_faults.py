@@ -6,8 +6,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import arm, faults, mpc, tasks
-from jaxmpc.controllers import StepFault, _safe_input, ideal_mpc, stop_shift, time_triggered_mpc
+from jaxmpc import mpc
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import (
+    StepFault,
+    _safe_input,
+    ideal_mpc,
+    stop_shift,
+    time_triggered_mpc,
+)
+from jaxmpc.experiments import faults
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import no_faults, sample_disturbance, simulate
 

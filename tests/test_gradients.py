@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import arm, tasks
-from jaxmpc.controllers import _zero_guess
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import _zero_guess
 from jaxmpc.gradients import check_gradient, ocp_solution, solve_lqocp
-from jaxmpc.lqr import solve_dare
 from jaxmpc.mpc import build_ocp
+from jaxmpc.solvers.lqr import solve_dare
 
 N = 5
 H = 1e-5

@@ -18,9 +18,10 @@ pytest.importorskip("casadi")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.peers.casadi_mpc import CasadiMPC  # noqa: E402
-from jaxmpc import metrics, tasks  # noqa: E402
-from jaxmpc.controllers import ideal_mpc  # noqa: E402
-from jaxmpc.experiments import closed_loop  # noqa: E402
+from jaxmpc.arm import tasks  # noqa: E402
+from jaxmpc.control.controllers import ideal_mpc  # noqa: E402
+from jaxmpc.experiments import metrics  # noqa: E402
+from jaxmpc.experiments.paper import closed_loop  # noqa: E402
 from jaxmpc.linearize import rollout  # noqa: E402
 from jaxmpc.mpc import is_usable, reference_window, solve_nonlinear_ocp  # noqa: E402
 from jaxmpc.ocp import Prediction  # noqa: E402

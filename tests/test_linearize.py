@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import arm
+from jaxmpc.arm import model as arm
 from jaxmpc.dynamics import euler, rk4
 from jaxmpc.linearize import linearize, linearize_trajectory, rollout
 

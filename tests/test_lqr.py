@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxmpc import arm
-from jaxmpc.lqr import RiccatiStatus, reduced_lqr, solve_dare
+from jaxmpc.arm import model as arm
+from jaxmpc.solvers.lqr import RiccatiStatus, reduced_lqr, solve_dare
 
 DELTA = arm.PAPER_DELTA
 PARAMS = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS, jnp.float64))

@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc.experiments import make_controller
-from jaxmpc.mjx_experiments import mjx_plant
+from jaxmpc.arm.tasks import arm_setup, reaching_task
+from jaxmpc.experiments.mjx import mjx_plant
+from jaxmpc.experiments.paper import make_controller
 from jaxmpc.plants.mjx import randomize_params
 from jaxmpc.simulate import sample_disturbance, simulate
-from jaxmpc.tasks import arm_setup, reaching_task
 
 pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from jaxmpc.linearize import AffineModel
 from jaxmpc.ocp import LQOCP, Prediction, check_ocp, condense, cost, expand, prediction_matrices
-from jaxmpc.qp import QPStatus, solve_qp
+from jaxmpc.solvers.qp import QPStatus, solve_qp
 
 N, NX, NU = 6, 3, 2
 ACTIVE = dict(u_box=0.4, x_box=2.0)  # bounds that bind at the seeds used below

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from jaxmpc.linearize import AffineModel
 from jaxmpc.ocp import LQOCP, condense
-from jaxmpc.qp import QP, QPStatus, solve_qp
+from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 
 N_VAR, N_ROW = 6, 4
 SETTINGS = settings(max_examples=15, deadline=None, derandomize=True)

@@ -1,4 +1,4 @@
-"""Tests of jaxmpc.qp.solve_qp against Clarabel, across jit/vmap/grad, float32/64."""
+"""Tests of jaxmpc.solvers.qp.solve_qp against Clarabel, across jit/vmap/grad, float32/64."""
 
 import clarabel
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from jaxmpc.qp import QP, QPSolution, QPStatus, solve_qp
+from jaxmpc.solvers.qp import QP, QPSolution, QPStatus, solve_qp
 
 KEYS = ("H", "g", "C", "l", "u", "lb", "ub")
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxmpc import arm
+from jaxmpc.arm import model as arm
 from jaxmpc.dynamics import euler
 from jaxmpc.linearize import linearize
-from jaxmpc.lqr import solve_dare
+from jaxmpc.solvers.lqr import solve_dare
 from jaxmpc.tube import (
     certified_tube,
     norm_radius,

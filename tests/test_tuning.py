@@ -6,8 +6,8 @@ import numpy as np
 import optax
 import pytest
 
-from jaxmpc import tasks
-from jaxmpc.controllers import smooth_mpc
+from jaxmpc.arm import tasks
+from jaxmpc.control.controllers import smooth_mpc
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.tuning import (
     TunableWeights,

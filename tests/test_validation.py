@@ -1,4 +1,4 @@
-"""`jaxmpc.validation`: exact linear worst case against brute force, the gradient search
+"""`jaxmpc.validation.run`: exact linear worst case against brute force, the gradient search
 against random sampling, the certified radius in every experiment, the CLI and the notebook."""
 
 import itertools
@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import validation
-from jaxmpc import validation_deviation as vd
 from jaxmpc.tube import norm_radius
+from jaxmpc.validation import deviation as vd
+from jaxmpc.validation import run as validation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,7 +111,7 @@ def test_certified_radius_never_exceeded_paper_radius_fails(setup):
 
 
 def test_linearization_and_hessian_checks(setup):
-    from jaxmpc.validation_linearization import hessian_check, linearization_check
+    from jaxmpc.validation.linearization import hessian_check, linearization_check
 
     lin = linearization_check(setup, jax.random.key(7), points=20, pairs=20, bound_samples=500)
     assert lin.errors.max() <= lin.taylor

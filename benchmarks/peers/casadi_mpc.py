@@ -232,7 +232,7 @@ class CasadiMPC:
         """
         import jax
 
-        from jaxmpc import arm
+        from jaxmpc.arm import model as arm
 
         if not jax.config.jax_enable_x64:
             raise ValueError("closed_loop runs the exact plant in float64: enable jax_enable_x64")
@@ -290,7 +290,7 @@ class CasadiMPC:
         """jaxmpc's terminal weight `arm.joint_space_lqr(x_ref_N[2:], ...).P` as numpy (data)."""
         import jax.numpy as jnp
 
-        from jaxmpc import arm
+        from jaxmpc.arm import model as arm
 
         params = arm.ArmParams(jnp.asarray(self.lengths, jnp.float64))
         theta = jnp.asarray(np.asarray(x_ref_N)[2:], jnp.float64)
@@ -309,9 +309,10 @@ def main(steps: int = 300):
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from jaxmpc import metrics, tasks
-    from jaxmpc.controllers import ideal_mpc
-    from jaxmpc.experiments import closed_loop
+    from jaxmpc.arm import tasks
+    from jaxmpc.control.controllers import ideal_mpc
+    from jaxmpc.experiments import metrics
+    from jaxmpc.experiments.paper import closed_loop
     from jaxmpc.plants.analytic import analytic_arm_plant
 
     task = tasks.reaching_task(steps)

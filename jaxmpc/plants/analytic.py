@@ -4,8 +4,8 @@
 (the paper's `x(t+1) = f(x(t), u(t)) + w(t)`). The state is the controller's state.
 """
 
-from ..arm import NU, NX, ArmParams, exact_step, paper_params
-from .base import Plant
+from ..arm.model import NU, NX, ArmParams, exact_step, paper_params
+from ..plant import Plant
 
 
 def analytic_arm_plant(delta: float, params: ArmParams | None = None) -> Plant:

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from .base import Plant
+from ..plant import Plant
 from .mjx_arm import PAPER_ARM_XML as PAPER_ARM_XML
 from .mjx_arm import UR5_XML as UR5_XML
 from .mjx_arm import MjxArm as MjxArm

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .base import Plant
+from ..plant import Plant
 
 
 class Linearization(NamedTuple):

@@ -25,19 +25,23 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import checks
-from .linearize import linearize_trajectory, rollout
-from .mpc import (
+from .. import _checks as checks
+from ..linearize import linearize_trajectory, rollout
+from ..mpc import (
     MPCParams,
     MPCSpec,
     OCPStatus,
+    check_delay,
+    check_initial_state,
+    check_params,
+    check_spec,
     is_usable,
     shift_guess,
     solve_linear_ocp,
     solve_nonlinear_ocp,
 )
-from .ocp import Prediction
-from .tube import (
+from ..ocp import Prediction
+from ..tube import (
     certified_tube,
     closed_loop_curvature,
     paper_radius,
@@ -173,7 +177,7 @@ def _fault(fault):
     if fault is None:
         return jnp.bool_(False), jnp.bool_(False)
     if not isinstance(fault, StepFault):
-        raise TypeError(f"fault: expected a jaxmpc.controllers.StepFault or None, got {fault!r}")
+        raise TypeError(f"fault: expected a jaxmpc.control.StepFault or None, got {fault!r}")
     for name in ("overrun", "measurement_missing"):
         if jnp.shape(getattr(fault, name)) != ():
             raise ValueError(
@@ -215,15 +219,15 @@ def _tube_violated(spec: MPCSpec, x, nominal, radius, missing, has_tube: bool):
 
 
 def _check_setup(spec: MPCSpec, params: MPCParams, x0):
-    checks.check_params(spec, params)
-    checks.check_initial_state(spec, params, x0)
+    check_params(spec, params)
+    check_initial_state(spec, params, x0)
     return jnp.asarray(x0)
 
 
 def ideal_mpc(spec: MPCSpec) -> Controller:
     """Zero-delay nonlinear MPC (OCP 1 at every sample). A failed (or, with
     `fault.overrun`, late) solve is replaced by the previous plan advanced one sample."""
-    checks.check_spec(spec)
+    check_spec(spec)
 
     def init(x0, params):
         x0 = _check_setup(spec, params, x0)
@@ -269,8 +273,8 @@ def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
     """OCP 1 solved every `delay` samples; each plan is applied `delay` samples late. A failed
     solve, or a plan that is late (`fault.overrun` at a period start), is replaced by the
     previous plan advanced `delay` samples (zero velocity once it runs out)."""
-    checks.check_spec(spec)
-    checks.check_delay(delay, spec.horizon)
+    check_spec(spec)
+    check_delay(delay, spec.horizon)
     m = delay
 
     def init(x0, params):
@@ -404,8 +408,8 @@ def smooth_mpc(
     out), applied with the ancillary feedback; so is a plan that is late (`fault.overrun` at a
     period start), and the next solve starts from the prediction along that fallback.
     """
-    checks.check_spec(spec)
-    checks.check_delay(delay, spec.horizon)
+    check_spec(spec)
+    check_delay(delay, spec.horizon)
     if tube not in TUBES:
         raise ValueError(f"tube must be one of {TUBES}, got {tube!r}")
     if not isinstance(converge, bool):

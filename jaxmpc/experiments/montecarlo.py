@@ -10,13 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm
-from .controllers import smooth_mpc
-from .distributed import sample_mesh, shard_batched
+from ..arm import model as arm
+from ..arm.tasks import arm_setup, make_task
+from ..control.controllers import smooth_mpc
+from ..distributed import sample_mesh, shard_batched
+from ..plants.analytic import analytic_arm_plant
+from ..simulate import sample_disturbance, simulate
 from .metrics import constraint_violation
-from .plants.analytic import analytic_arm_plant
-from .simulate import sample_disturbance, simulate
-from .tasks import arm_setup, make_task
 
 
 def batched_closed_loop(controller, plant, devices=None):

@@ -13,12 +13,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controllers import smooth_mpc
-from .experiments import closed_loop, run_task
+from ..arm.tasks import arm_setup, make_task
+from ..control.controllers import smooth_mpc
+from ..mpc import shift_guess, solve_nonlinear_ocp
+from ..plants.analytic import analytic_arm_plant
 from .metrics import delay_samples, time_call
-from .mpc import shift_guess, solve_nonlinear_ocp
-from .plants.analytic import analytic_arm_plant
-from .tasks import arm_setup, make_task
+from .paper import closed_loop, run_task
 
 
 def solve_seconds(controller_name: str, setup, task, probes: int = 8, repeats: int = 5) -> float:

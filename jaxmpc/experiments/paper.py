@@ -11,13 +11,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import arm
-from .controllers import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
+from ..arm import model as arm
+from ..arm.tasks import arm_setup, make_task
+from ..control.controllers import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
+from ..mpc import MPCSpec
+from ..plants.analytic import analytic_arm_plant
+from ..simulate import Trajectory, sample_disturbance, simulate
 from .metrics import episode_metrics, time_call
-from .mpc import MPCSpec
-from .plants.analytic import analytic_arm_plant
-from .simulate import Trajectory, sample_disturbance, simulate
-from .tasks import arm_setup, make_task
 
 CONTROLLERS = ("ideal", "time-triggered", "smooth")
 # The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.

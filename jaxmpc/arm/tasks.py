@@ -14,13 +14,15 @@
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm, checks
-from .bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
-from .dynamics import euler, rk4
-from .mpc import MPCParams, MPCSpec
+from .. import _checks as checks
+from ..bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
+from ..dynamics import euler, rk4
+from ..mpc import MPCParams, MPCSpec
+from . import model as arm
 
 START_ANGLES = (math.pi - math.atan(2.0), math.pi - math.atan(0.5), math.atan(1.0 / 3.0))
 GOAL_ANGLES = (math.pi - math.atan(2.0), math.atan(0.5), math.atan(3.0))
@@ -124,7 +126,6 @@ def arm_setup(
     blocks) are estimated by
     `bounds` over the constraint box (10% margin). Float64 needs `jax_enable_x64`.
     """
-    import jax
 
     if nominal not in ("rk4", "euler"):
         raise ValueError(f"nominal must be 'rk4' or 'euler', got {nominal!r}")
@@ -133,7 +134,7 @@ def arm_setup(
     reference = np.asarray(reference)
     if reference.ndim != 2 or reference.shape[1] != arm.NX:
         raise ValueError(f"reference must have shape (T, {arm.NX}), got {reference.shape}")
-    checks.check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths)
+    check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths)
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
         raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
     limits = arm.paper_limits()
@@ -177,3 +178,60 @@ def arm_setup(
         curvature=jnp.asarray(curvature, dtype),
     )
     return ArmSetup(spec, params, eta_1, mismatch, eta_H)
+
+
+# Argument checks ----------------------------------------------------------------------
+
+
+def check_reference_reachable(reference, lengths, tol: float = 1e-6) -> None:
+    """Arm reference rows `(px, py, th1, th2, th3)`: positions within reach `sum(lengths)` of
+    the base and equal (to `tol` relative to the reach) to the forward kinematics of the
+    angles."""
+    ref = np.asarray(reference, dtype=np.float64)
+    checks.finite("reference", ref)
+    l = np.asarray(lengths, dtype=np.float64)
+    reach = float(np.sum(l))
+    distance = np.linalg.norm(ref[:, :2], axis=1)
+    far = distance > reach * (1 + 1e-12)
+    if np.any(far):
+        i = int(np.argmax(far))
+        raise ValueError(
+            f"reference[{i}] position {tuple(ref[i, :2])} is {distance[i]:.6g} from the base, "
+            f"beyond the arm's reach l1 + l2 + l3 = {reach:.6g}"
+        )
+    theta = ref[:, 2:5]
+    fk = np.stack([np.cos(theta) @ l, np.sin(theta) @ l], axis=1)
+    gap = np.linalg.norm(fk - ref[:, :2], axis=1)
+    bad = gap > tol * reach
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"reference[{i}] is inconsistent: position {tuple(ref[i, :2])} but its angles "
+            f"{tuple(theta[i])} put the end effector at {tuple(fk[i])} (gap {gap[i]:.3g}); "
+            f"expected rows (p(theta), theta)"
+        )
+
+
+def check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths):
+    """Arguments of `tasks.arm_setup`; the reference is checked against the links `lengths`."""
+    checks.as_array("reference", reference, shape=(None, arm.NX))
+    if np.shape(reference)[0] < 1:
+        raise ValueError("reference: expected at least one row, got shape (0, 5)")
+    checks.scalar("eta_1", eta_1, 0.0)
+    checks.integer("horizon", horizon, 1)
+    checks.positive_float("delta", delta)
+    checks.integer("bound_samples", bound_samples, 1)
+    checks.integer("seed", seed, 0)
+    try:
+        floating = jnp.issubdtype(jnp.dtype(dtype), jnp.floating)
+    except TypeError:
+        floating = False
+    if not floating:
+        raise TypeError(f"dtype: expected a floating dtype (jnp.float32/float64), got {dtype!r}")
+    lengths = checks.as_array("lengths", lengths, shape=(3,))
+    checks.finite("lengths", lengths)
+    if np.any(np.asarray(lengths) <= 0):
+        raise ValueError(
+            f"lengths: expected three positive link lengths, got {checks._short(lengths)}"
+        )
+    check_reference_reachable(reference, lengths)

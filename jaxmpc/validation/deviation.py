@@ -33,13 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import arm
-from .bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
-from .dynamics import rk4
-from .linearize import linearize_trajectory, rollout
-from .simulate import sample_disturbance
-from .tasks import GOAL_ANGLES, START_ANGLES
-from .tube import (
+from ..arm import model as arm
+from ..arm.tasks import GOAL_ANGLES, START_ANGLES
+from ..bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
+from ..dynamics import rk4
+from ..linearize import linearize_trajectory, rollout
+from ..simulate import sample_disturbance
+from ..tube import (
     certified_tube,
     closed_loop_curvature,
     norm_radius,

@@ -26,12 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm
-from .controllers import Controller, smooth_mpc
-from .plants.analytic import analytic_arm_plant
-from .plants.base import Plant
-from .simulate import Faults, sample_disturbance, simulate
-from .tasks import ArmSetup, arm_setup, reaching_task
+from ..arm import model as arm
+from ..arm.tasks import ArmSetup, arm_setup, reaching_task
+from ..control.controllers import Controller, smooth_mpc
+from ..plant import Plant
+from ..plants.analytic import analytic_arm_plant
+from ..simulate import Faults, sample_disturbance, simulate
 
 __all__ = ["Campaign", "Faults", "fault_campaign", "make_campaign", "random_faults"]
 

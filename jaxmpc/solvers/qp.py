@@ -63,7 +63,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import _qp_ipm as _ipm
+from . import _ipm
 
 __all__ = ["QP", "QPSolution", "QPStatus", "solve_qp"]
 
@@ -134,7 +134,7 @@ def _is_concrete(x) -> bool:
 
 def _validate(qp: QP, warm_start: QPSolution | None, max_iter, tol) -> QP:
     if not isinstance(qp, QP):
-        raise TypeError(f"qp: expected a jaxmpc.qp.QP, got {type(qp).__name__}")
+        raise TypeError(f"qp: expected a jaxmpc.QP, got {type(qp).__name__}")
     if not isinstance(max_iter, int | np.integer) or isinstance(max_iter, bool) or max_iter < 1:
         raise ValueError(f"max_iter: expected a static Python int >= 1, got {max_iter!r}")
     if not isinstance(tol, float | int | np.floating) or not tol > 0:

@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm as kin
-from .experiments import CONTROLLERS, PAPER_DELAYS, Run, make_controller
+from ..arm import model as kin
+from ..arm.tasks import Task, arm_setup, reaching_task, tracking_task
+from ..simulate import sample_disturbance, simulate
 from .metrics import episode_metrics, time_call
-from .simulate import sample_disturbance, simulate
-from .tasks import Task, arm_setup, reaching_task, tracking_task
+from .paper import CONTROLLERS, PAPER_DELAYS, Run, make_controller
 
 ARMS = ("paper", "ur5")
 # The paper's additive disturbance bound; applied to the plant's angles (MJX ignores w[:2]).
@@ -44,7 +44,7 @@ MISMATCH_MARGIN = 1.2
 @functools.cache
 def mjx_plant(arm: str):
     """The MJX `Plant` of `arm` ("paper" or "ur5"); loaded once per process."""
-    from .plants import mjx
+    from ..plants import mjx
 
     if arm not in ARMS:
         raise ValueError(f"arm must be one of {ARMS}, got {arm!r}")
@@ -54,7 +54,7 @@ def mjx_plant(arm: str):
 @functools.cache
 def arm_lengths(arm: str) -> tuple[float, ...]:
     """Link lengths (m) of the loaded MJX arm, read off its MJCF by `load_arm`."""
-    from .plants import mjx
+    from ..plants import mjx
 
     if arm not in ARMS:
         raise ValueError(f"arm must be one of {ARMS}, got {arm!r}")
@@ -300,7 +300,7 @@ def mjx_task_figure(runs, task: Task, setup, path, extra=()) -> str:
 
 
 def main(argv=None) -> None:
-    """`python -m jaxmpc.mjx_experiments [--out DIR] [--steps S] [--arms paper ur5]`: both
+    """`python -m jaxmpc.experiments.mjx [--out DIR] [--steps S] [--arms paper ur5]`: both
     tasks x three controllers per arm, the eta_1 scan, figures, JSON and markdown."""
     import argparse
     import json

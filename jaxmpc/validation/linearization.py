@@ -24,17 +24,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import arm
-from .bounds import (
+from ..arm import model as arm
+from ..bounds import (
     hessian_norm,
     lipschitz_constants,
     paper_linearization_bound,
     sample_box,
     taylor_remainder_bound,
 )
-from .dynamics import euler
-from .linearize import linearize
-from .validation_deviation import DeviationSetup, arm_bound_box, nominal_model
+from ..dynamics import euler
+from ..linearize import linearize
+from .deviation import DeviationSetup, arm_bound_box, nominal_model
 
 
 class LinearizationCheck(NamedTuple):

@@ -39,9 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .montecarlo import constraint_monte_carlo
-from .simulate import DISTURBANCES
-from .validation_deviation import (
+from ..experiments.montecarlo import constraint_monte_carlo
+from ..simulate import DISTURBANCES
+from .deviation import (
     DeviationSetup,
     TubeBounds,
     WorstCase,
@@ -52,7 +52,7 @@ from .validation_deviation import (
     sample_deviations,
     tube_bounds,
 )
-from .validation_linearization import (
+from .linearization import (
     HessianCheck,
     LinearizationCheck,
     hessian_check,

@@ -9,7 +9,7 @@ import time
 import jax
 import numpy as np
 
-from .simulate import Trajectory
+from ..simulate import Trajectory
 
 
 def stage_costs(traj: Trajectory, reference, Q, R) -> np.ndarray:

@@ -190,7 +190,7 @@ def joint_space_lqr(theta: jax.Array, params: ArmParams, Q, R, delta: float):
     (it weighs the angles only) and `K = K_r S` (`u = K (x - x_ref)` acts on the angles).
     Returns a `lqr.RiccatiSolution` with `P: (5, 5)`, `K: (3, 5)`.
     """
-    from .lqr import reduced_lqr
+    from ..solvers.lqr import reduced_lqr
 
     dtype = jnp.result_type(theta, jnp.float32)
     eye3 = jnp.eye(NU, dtype=dtype)

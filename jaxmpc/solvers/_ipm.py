@@ -1,6 +1,7 @@
-r"""The loop behind :func:`jaxmpc.qp.solve_qp`: interior point steps and active-set polishing.
+r"""The loop behind :func:`jaxmpc.solve_qp`: interior point steps and active-set polishing.
 
-Notation (see :mod:`jaxmpc.qp`). Rows ``A = [C; I]`` (``p = m + n``), bounds ``lo, hi: (p,)``.
+Notation (see :mod:`jaxmpc.solvers.qp`). Rows ``A = [C; I]`` (``p = m + n``), bounds
+``lo, hi: (p,)``.
 Every finite side of an inequality row gets a slack and a multiplier, stored as ``(2, p)``
 arrays (row 0: the lower side ``s0 = A z - lo``, row 1: the upper side ``s1 = hi - A z``);
 infinite sides are masked out by ``fs``. Equality rows carry a free multiplier ``ye`` with a
