@@ -236,6 +236,41 @@ def ocp1_stage(problem, traj, count: int, repeats: int, casadi_cls):
 # ---------------------------------------------------------------- 2./3. OCP 2 and loops
 
 
+def jaxmpc_sequence(qps, nu, m, horizon):
+    """Solve `qps` in order with `solve_qp`, each warm-started from the previous solution
+    shifted by `m` stages (z and y_box by `nu` per stage, y by its rows per stage), as the
+    controllers do; returns `(zs, times_s, iterations)`. Compiled once before timing."""
+    from jaxmpc.solvers.qp import QP, QPSolution, solve_qp
+
+    cold = jax.jit(solve_qp)
+    warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
+    as_qp = [QP(*(jnp.asarray(q[k]) for k in bi.QP_KEYS)) for q in qps]
+    jax.block_until_ready(warm(as_qp[0], cold(as_qp[0])))
+    rows = as_qp[0].C.shape[0] // horizon
+    zs, times, iters, prev = [], [], [], None
+    for qp in as_qp:
+        if prev is None:
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(cold(qp))
+        else:
+            w = QPSolution(
+                *(
+                    jax.block_until_ready(jnp.asarray(bp._shift(np.asarray(v), b, m)))
+                    for v, b in ((prev.z, nu), (prev.y, rows), (prev.y_box, nu))
+                ),
+                *prev[3:],
+            )  # the shift is done on the device inside a controller: not timed here
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(warm(qp, w))
+        times.append(time.perf_counter() - t0)
+        if int(sol.status) != 0:
+            raise RuntimeError(f"solve_qp status {int(sol.status)} in the sequence")
+        zs.append(np.asarray(sol.z))
+        iters.append(int(sol.iterations))
+        prev = sol
+    return zs, times, iters
+
+
 def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
     """Single OCP-2 solutions and the peers over the loop's QP sequence."""
     problem, inst, qps = corr.problem, corr.instances, corr.qps
@@ -288,6 +323,29 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
     else:
         notes.append("benchmarks/qp.py unavailable: no cold single-QP peer rows")
     sequence, _ = bp.sequence_solvers()
+    totals, per, its = [], [], []
+    for _ in range(repeats):
+        zs, ts, it = jaxmpc_sequence(qps, nu, m, N)
+        totals.append(sum(ts))
+        per += ts[1:]  # the warm-started ones
+        its += it[1:]
+    du = max(float(np.max(np.abs(z - zr))) for z, zr in zip(zs, corr.reference, strict=True))
+    rows.append(
+        emit(
+            {
+                "stage": "ocp2_loop",
+                "case": case,
+                "solver": "jaxmpc-solve_qp-warm",
+                "scope": "QP solves of the loop, warm-started (shifted previous solution)",
+                "solves": len(qps),
+                **stats(totals),
+                "per_solve_median_s": float(np.median(per)),
+                "iterations_median": float(np.median(its)),
+                "max_du": du,
+                "agree": bool(du <= AGREE_TOL),
+            }
+        )
+    )
     for name, fn in sequence.items():
         if name not in agree:
             continue
@@ -320,7 +378,8 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
 
 
 def loop_stage(problem, repeats: int, peer, slow_repeats: int):
-    """The 300-step closed loops of the three controllers (jaxmpc) and IPOPT's ideal loop."""
+    """The 300-step closed loops of the three controllers (jaxmpc; each QP warm-started from
+    the previous period's solution, shifted) and IPOPT's ideal loop."""
     spec, params = problem.setup.spec, problem.setup.params
     x0, w = jnp.asarray(problem.task.x0), problem.w
     Q, R = np.asarray(params.Q), np.asarray(params.R)
@@ -331,8 +390,13 @@ def loop_stage(problem, repeats: int, peer, slow_repeats: int):
         reps = repeats if name == "smooth" else slow_repeats
         t = measure(loop, [(x0, w, params)], reps)
         traj = t["out"]
-        solves = int(np.sum(np.asarray(traj.info.solved)))
+        solved = np.asarray(traj.info.solved)
+        solves = int(np.sum(solved))
         cost = float(np.sum(stage_costs(traj, problem.task.reference, Q, R)))
+        # Interior point iterations of each sample's last QP (0: the warm start's active set
+        # was accepted by the polish), and SQP iterations per solve.
+        qp_its = np.asarray(traj.info.qp_iterations)[solved]
+        sqp_its = np.asarray(traj.info.iterations)[solved]
         rows.append(
             emit(
                 {
@@ -346,6 +410,9 @@ def loop_stage(problem, repeats: int, peer, slow_repeats: int):
                     "first_call_s": t["compile_s"] + t["first_run_s"],
                     **stats_of(t),
                     "per_solve_s": t["median_s"] / max(solves, 1),
+                    "qp_iterations_median": float(np.median(qp_its)),
+                    "qp_iterations_max": int(np.max(qp_its)),
+                    "sqp_iterations_median": float(np.median(sqp_its)),
                     "cost": cost,
                     "fallbacks": int(
                         np.sum(np.asarray(traj.info.fallback) & np.asarray(traj.info.solved))

@@ -1,9 +1,9 @@
 """Benchmark instances: the reaching task, OCP-2 instances recorded along the smooth MPC's
 closed loop, their condensed QPs exported to numpy, and random feasible batches.
 
-An OCP-2 instance is exactly what `controllers.smooth_mpc` solves at a solve instant `t_k`
+An OCP-2 instance is exactly what `control.smooth_mpc` solves at a solve instant `t_k`
 (every `m` samples): the predicted state `x*(t_k + m | t_k)`, the shifted plan as the
-linearization guess, the reference time `t_k + m` and the certified-tube tightening. They are
+linearization guess, the reference time `t_k + m` and the robust-tube tightening. They are
 recorded by wrapping the controller's `step` so that it also emits these inputs (computed with
 the controller's own public helpers) and the plan the controller stored; `check_recording`
 confirms that re-solving an instance reproduces that plan.
@@ -20,10 +20,16 @@ import numpy as np
 
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import Controller, rollout_with_feedback, smooth_mpc, tightening
+from jaxmpc.control import Controller, ancillary_gain, rollout_with_feedback, smooth_mpc, tightening
 from jaxmpc.experiments.paper import PAPER_DELAYS, closed_loop
-from jaxmpc.linearize import rollout
-from jaxmpc.mpc import build_ocp, shift_guess, solve_linear_ocp, solve_nonlinear_ocp
+from jaxmpc.mpc import (
+    build_ocp,
+    cold_guess,
+    linearize_guess,
+    shift_guess,
+    solve_linear_ocp,
+    solve_nonlinear_ocp,
+)
 from jaxmpc.ocp import Prediction, condense
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import sample_disturbance
@@ -75,21 +81,22 @@ def make_problem(steps=300, horizon=arm.PAPER_HORIZON, seed=0, bound_samples=20_
     return Problem(task, setup, plant, w, steps)
 
 
-def recording_controller(spec, delay=PAPER_DELAYS["smooth"], tube="certified") -> Controller:
+def recording_controller(spec, delay=PAPER_DELAYS["smooth"], tube="robust") -> Controller:
     """`smooth_mpc(spec, delay, tube)` whose `step` also returns the OCP-2 inputs of a solve at
     this sample (mirroring `smooth_mpc`'s `solve`) and the plan it stored."""
     base, m = smooth_mpc(spec, delay, tube), delay
 
     def step(state, x, params):
-        active, K_act = state.next, state.next_K
-        gap = rollout_with_feedback(spec, params, x, active, K_act, m)
+        active = state.next.nominal
+        gap = rollout_with_feedback(spec, params, x, active, state.next.K, m)
         x_pred = gap[0][m]
         guess = shift_guess(spec, params, x_pred, active.us, m)
-        K = spec.terminal(x_pred, params.model, params.Q, params.R).K.astype(x.dtype)
-        x_tight, u_tight, _, _ = tightening(spec, params, gap, guess, K_act, K, tube)
+        K = ancillary_gain(spec, params, x_pred)
+        model = linearize_guess(spec, params, guess)
+        tight = tightening(spec, params, gap, model, state.next.K, K, tube)
         u, new, info = base.step(state, x, params)
-        record = (x_pred, guess.xs, guess.us, state.t + m, x_tight, u_tight)
-        return u, new, (info, record + (new.next.us, new.fallback))
+        record = (x_pred, guess.xs, guess.us, state.t + m, tight.x_tight, tight.u_tight)
+        return u, new, (info, record + (new.next.nominal.us, new.fallback))
 
     return Controller(base.name, m, base.init, step)
 
@@ -145,8 +152,7 @@ def export_qps(spec, params, inst: OCP2Instances) -> list[dict]:
 
 def zero_guess(spec, params, x0):
     """Zero inputs and their nominal rollout from `x0` (the controllers' cold guess)."""
-    us = jnp.zeros((spec.horizon, spec.nu), x0.dtype)
-    return Prediction(rollout(spec.model, x0, us, params.model), us)
+    return cold_guess(spec, params, x0)
 
 
 def cast_params(params, dtype):

@@ -7,6 +7,7 @@ import math
 import os
 
 from jaxmpc.experiments.paper import PAPER_TABLE_I
+from jaxmpc.experiments.report import markdown_table
 
 NAN = float("nan")
 
@@ -168,22 +169,8 @@ def _ms(s):
     return "n/a" if s is None or s != s else f"{1e3 * s:.3g} ms"
 
 
-def _fmt(v):
-    if isinstance(v, bool) or v is None:
-        return {True: "yes", False: "no", None: "n/a"}[v]
-    if isinstance(v, float):
-        return "nan" if v != v else f"{v:.3g}"
-    return str(v)
-
-
 def md_table(rows, columns):
-    head = "| " + " | ".join(label for label, _ in columns) + " |\n"
-    head += "|" + "---|" * len(columns) + "\n"
-    body = "".join(
-        "| " + " | ".join(_fmt(fn(r) if callable(fn) else r.get(fn)) for _, fn in columns) + " |\n"
-        for r in rows
-    )
-    return head + body
+    return markdown_table(rows, columns, digits=3)
 
 
 def ms(key):

@@ -109,11 +109,16 @@ def batch_sizes(batch_max: int, quick: bool):
     return sizes
 
 
-def batch_stage(problem, batch_max: int, repeats: int, dtype, quick: bool, budget_s: float):
+def batch_stage(
+    problem, batch_max: int, repeats: int, dtype, quick: bool, budget_s: float, qp_method="ipm"
+):
     """Throughput of the vmapped OCP 2 against batch size (random feasible states); with
     float32, accuracy against float64 on up to 256 of them. Sizes whose estimated run would
-    exceed `budget_s` per call are skipped (reported)."""
+    exceed `budget_s` per call are skipped (reported). `qp_method`: `MPCSpec.qp_method`
+    ("admm": 400 iterations; `benchmarks/gpu_qp.py` has the full comparison)."""
     spec, params64 = problem.setup.spec, problem.setup.params
+    if qp_method != "ipm":
+        spec = spec._replace(qp_method=qp_method, qp_iterations=400)
     params = bi.cast_params(params64, dtype)
     f = bi.batch_function(spec)
     rows, notes, rate = [], [], None
@@ -135,9 +140,10 @@ def batch_stage(problem, batch_max: int, repeats: int, dtype, quick: bool, budge
         rate = B / t["median_s"]
         row = {
             "stage": "batch",
-            "case": f"ocp2_batch{B}_N{spec.horizon}_{jnp.dtype(dtype).name}",
+            "case": f"ocp2_batch{B}_N{spec.horizon}_{jnp.dtype(dtype).name}"
+            + ("" if qp_method == "ipm" else f"_{qp_method}"),
             "batch": B,
-            "solver": "jaxmpc",
+            "solver": "jaxmpc" if qp_method == "ipm" else f"jaxmpc-{qp_method}",
             "compile_s": t["compile_s"],
             **stats_of(t),
             "solves_per_s": rate,

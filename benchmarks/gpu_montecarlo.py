@@ -25,6 +25,8 @@ def main(argv=None):
     parser.add_argument("--disturbance", default="sphere")
     parser.add_argument("--tasks", nargs="+", default=["reaching", "tracking"])
     parser.add_argument("--tubes", nargs="+", default=["certified", "paper"])
+    parser.add_argument("--qp-method", default="ipm", choices=["ipm", "admm"])
+    parser.add_argument("--qp-iterations", type=int, default=None)
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -44,6 +46,8 @@ def main(argv=None):
                 args.disturbance,
                 seed=0,
                 chunk=args.chunk,
+                qp_method=args.qp_method,
+                qp_iterations=args.qp_iterations,
             )
             row["wall_s_with_compile"] = time.perf_counter() - start
             rows.append(row)
@@ -52,13 +56,15 @@ def main(argv=None):
         "device": device.device_kind,
         "platform": device.platform,
         "precision": "float64",
+        "qp_method": args.qp_method,
+        "command": "python benchmarks/gpu_montecarlo.py " + " ".join(sys.argv[1:]),
         "python": sys.version.split()[0],
         "jax": jax.__version__,
         "machine": platform.platform(),
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = f"montecarlo-{device.platform}"
+    name = f"montecarlo-{device.platform}" + ("-admm" if args.qp_method == "admm" else "")
     (out / f"{name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     keys = [
         "task",
@@ -71,10 +77,14 @@ def main(argv=None):
         "episodes_with_fallback",
         "episodes_tube_exceeded",
         "seconds",
+        "wall_s_with_compile",
     ]
     lines = [
         f"# Smooth-MPC constraint Monte Carlo on {meta['device']} ({meta['precision']}, "
-        f"jax {meta['jax']}), eta_1 = {args.eta1}, {args.disturbance} disturbances",
+        f"jax {meta['jax']}), eta_1 = {args.eta1}, {args.disturbance} disturbances, "
+        f"QP method {args.qp_method}",
+        "",
+        f"Command: `{meta['command']}`",
         "",
         "| " + " | ".join(keys) + " |",
         "|" + "---|" * len(keys),

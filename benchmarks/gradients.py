@@ -10,7 +10,6 @@ import json
 import os
 import platform
 import sys
-import time
 
 import jax
 
@@ -21,8 +20,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from jaxmpc.arm import tasks  # noqa: E402
-from jaxmpc.control.controllers import _zero_guess, smooth_mpc  # noqa: E402
+from jaxmpc.control import smooth_mpc  # noqa: E402
+from jaxmpc.experiments.report import markdown_table, time_call  # noqa: E402
 from jaxmpc.gradients import check_gradient, ocp_solution  # noqa: E402
+from jaxmpc.mpc import cold_guess  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.tuning import (  # noqa: E402
     TunableWeights,
@@ -35,15 +36,9 @@ RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def _time(fn, *args, repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - t0)
-    return compile_s, float(np.median(runs))
+    """`(compile_s, median_s)` of `fn(*args)` (`report.time_call`: first call, then repeats)."""
+    timing = time_call(fn, *args, repeats=repeats)
+    return timing["compile_s"], timing["median_s"]
 
 
 def tick_case(horizon, repeats):
@@ -51,7 +46,7 @@ def tick_case(horizon, repeats):
     setup = tasks.arm_setup(task.reference, horizon=horizon, bound_samples=2000)
     spec, params = setup.spec, setup.params
     x0 = jnp.asarray(task.x0)
-    guess = _zero_guess(spec, params, x0)
+    guess = cold_guess(spec, params, x0)
     w = jnp.asarray(np.random.default_rng(0).normal(size=(horizon, 3)))
 
     def f(theta):
@@ -134,15 +129,19 @@ def write(rows):
         f"jax {meta['jax']} on {meta['backend']}, {meta['cpus']} cpus. `grad_ratio` = "
         "value_and_grad time / forward time (median of runs, compilation excluded).",
         "",
-        "| case | FD rel. error | forward ms | value+grad ms | ratio | compile fwd / grad s |",
-        "|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['case']} | {r['fd_rel_error']:.1e} | {r['forward_ms']:.2f} | "
-            f"{r['value_and_grad_ms']:.2f} | {r['grad_ratio']:.2f} | "
-            f"{r['compile_forward_s']:.1f} / {r['compile_grad_s']:.1f} |"
-        )
+    columns = [
+        ("case", "case"),
+        ("FD rel. error", lambda r: f"{r['fd_rel_error']:.1e}"),
+        ("forward ms", lambda r: f"{r['forward_ms']:.2f}"),
+        ("value+grad ms", lambda r: f"{r['value_and_grad_ms']:.2f}"),
+        ("ratio", lambda r: f"{r['grad_ratio']:.2f}"),
+        (
+            "compile fwd / grad s",
+            lambda r: f"{r['compile_forward_s']:.1f} / {r['compile_grad_s']:.1f}",
+        ),
+    ]
+    lines += markdown_table(rows, columns).splitlines()
     ticks = [r for r in rows if "jacrev_ratio" in r]
     lines += ["", "Full Jacobian of the plan w.r.t. every MPCParams leaf (jacrev):", ""]
     lines += [

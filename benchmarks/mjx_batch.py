@@ -33,6 +33,8 @@ def parse(argv):
     p.add_argument("--spread", type=float, default=0.2)
     p.add_argument("--sensor-noise", type=float, default=1e-4)
     p.add_argument("--float32", action="store_true")
+    p.add_argument("--qp-method", default="ipm", choices=["ipm", "admm"])
+    p.add_argument("--qp-iterations", type=int, default=400, help="with --qp-method admm")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
@@ -56,6 +58,9 @@ def main(argv=None) -> dict:
     task = reaching_task(args.steps, args.horizon)
     setup = arm_setup(task.reference, eta_1=DISTURBANCE_ETA, horizon=args.horizon, dtype=dtype)
     setup = with_eta_1(setup, args.eta_1)
+    if args.qp_method == "admm":
+        spec = setup.spec._replace(qp_method="admm", qp_iterations=args.qp_iterations)
+        setup = setup._replace(spec=spec)
     controller = make_controller("smooth", setup.spec, args.delay)
     key = jax.random.key(args.seed)
     k_world, k_noise, k_w = jax.random.split(key, 3)
@@ -97,6 +102,7 @@ def main(argv=None) -> dict:
         "platform": device.platform,
         "device_kind": device.device_kind,
         "dtype": jnp.dtype(dtype).name,
+        "qp_method": args.qp_method,
         "worlds": args.worlds,
         "steps": args.steps,
         "horizon": args.horizon,
@@ -123,11 +129,11 @@ def main(argv=None) -> dict:
     print(json.dumps(row))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"mjx_batch-{device.platform}"
+    stem = out / (f"mjx_batch-{device.platform}" + ("-admm" if args.qp_method == "admm" else ""))
     stem.with_suffix(".json").write_text(json.dumps(row, indent=1))
     fe = row["final_error"]
     stem.with_suffix(".md").write_text(
-        f"# {row['case']} on {device.device_kind} ({row['dtype']})\n\n"
+        f"# {row['case']} on {device.device_kind} ({row['dtype']}, QP {args.qp_method})\n\n"
         "| worlds | steps | compile s | run s | worlds/s | world-samples/s | final error "
         "min / median / p95 / max (m) | statuses |\n|---|---|---|---|---|---|---|---|\n"
         f"| {args.worlds} | {args.steps} | {compile_s:.1f} | {run_s:.3f} | "

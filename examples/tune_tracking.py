@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 from jaxmpc.arm import tasks  # noqa: E402
-from jaxmpc.control.controllers import smooth_mpc  # noqa: E402
+from jaxmpc.control import smooth_mpc  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.tuning import (  # noqa: E402
     TunableWeights,
@@ -48,7 +48,7 @@ def main(argv=None):
 
     task = tasks.tracking_task(steps=steps, horizon=horizon, duration=duration)
     setup = tasks.arm_setup(task.reference, eta_1=args.eta_1, horizon=horizon)
-    # tube="none": the certified tube's tightening has NaN derivatives (tube.py, see the docs).
+    # tube="none": the robust tube's tightening has NaN derivatives (tube.py, see the docs).
     controller = smooth_mpc(setup.spec, 3, tube="none")
     plant = analytic_arm_plant(setup.spec.delta)
     train = make_tuning_task(

@@ -1,14 +1,28 @@
 """jaxmpc: robust tube-based, delay-free model predictive control in JAX.
 
-One MPC tick flows one way: dynamics -> linearize -> bounds -> tube -> ocp (condense, QP) ->
-controllers -> simulate. The library never enables float64 itself: it computes in the dtype of
-its inputs (float32 by default in JAX; call `jax.config.update("jax_enable_x64", True)` first
-for float64) and every result carries that dtype.
+One MPC tick flows one way, and this face lists the stages in that order: dynamics ->
+linearize -> bounds -> tube -> ocp (condense, QP) -> mpc -> controllers -> simulate. The
+paper's arm and its tasks (`jaxmpc.arm`), the plants (`jaxmpc.plants`), the experiments
+(`jaxmpc.experiments`) and the tube validation (`jaxmpc.validation`) sit at the edge.
+
+The library never enables float64 itself: it computes in the dtype of its inputs (float32 by
+default in JAX; call `jax.config.update("jax_enable_x64", True)` first for float64) and every
+result carries that dtype.
 """
 
-from .arm.tasks import arm_setup as arm_setup
-from .arm.tasks import reaching_task as reaching_task
-from .arm.tasks import tracking_task as tracking_task
+from importlib.metadata import PackageNotFoundError, version
+
+# dynamics
+from .dynamics import euler as euler
+from .dynamics import rk4 as rk4
+
+# linearize
+from .linearize import AffineModel as AffineModel
+from .linearize import linearize as linearize
+from .linearize import linearize_trajectory as linearize_trajectory
+from .linearize import rollout as rollout
+
+# bounds
 from .bounds import Box as Box
 from .bounds import hessian_block_bounds as hessian_block_bounds
 from .bounds import hessian_bound as hessian_bound
@@ -17,32 +31,20 @@ from .bounds import mismatch_bound as mismatch_bound
 from .bounds import paper_linearization_bound as paper_linearization_bound
 from .bounds import taylor_remainder_bound as taylor_remainder_bound
 from .bounds import total_disturbance as total_disturbance
-from .control.controllers import Controller as Controller
-from .control.controllers import StepInfo as StepInfo
-from .control.controllers import ideal_mpc as ideal_mpc
-from .control.controllers import smooth_mpc as smooth_mpc
-from .control.controllers import time_triggered_mpc as time_triggered_mpc
-from .dynamics import euler as euler
-from .dynamics import rk4 as rk4
-from .linearize import AffineModel as AffineModel
-from .linearize import linearize as linearize
-from .linearize import linearize_trajectory as linearize_trajectory
-from .linearize import rollout as rollout
-from .mpc import MPCParams as MPCParams
-from .mpc import MPCSpec as MPCSpec
-from .mpc import OCPSolution as OCPSolution
-from .mpc import OCPStatus as OCPStatus
-from .mpc import solve_linear_ocp as solve_linear_ocp
-from .mpc import solve_nonlinear_ocp as solve_nonlinear_ocp
+
+# tube
+from .tube import Tube as Tube
+from .tube import robust_tube as robust_tube
+from .tube import closed_loop_curvature as closed_loop_curvature
+from .tube import norm_radius as norm_radius
+from .tube import paper_radius as paper_radius
+from .tube import support_tightening as support_tightening
+
+# ocp and its solvers
 from .ocp import LQOCP as LQOCP
 from .ocp import Prediction as Prediction
 from .ocp import condense as condense
 from .ocp import expand as expand
-from .plant import Plant as Plant
-from .plants.analytic import analytic_arm_plant as analytic_arm_plant
-from .simulate import Trajectory as Trajectory
-from .simulate import sample_disturbance as sample_disturbance
-from .simulate import simulate as simulate
 from .solvers.lqr import RiccatiSolution as RiccatiSolution
 from .solvers.lqr import RiccatiStatus as RiccatiStatus
 from .solvers.lqr import reduced_lqr as reduced_lqr
@@ -51,65 +53,97 @@ from .solvers.qp import QP as QP
 from .solvers.qp import QPSolution as QPSolution
 from .solvers.qp import QPStatus as QPStatus
 from .solvers.qp import solve_qp as solve_qp
-from .tube import Tube as Tube
-from .tube import certified_tube as certified_tube
-from .tube import closed_loop_curvature as closed_loop_curvature
-from .tube import norm_radius as norm_radius
-from .tube import paper_radius as paper_radius
-from .tube import support_tightening as support_tightening
 
-__version__ = "0.1.0"
+# mpc
+from .mpc import MPCParams as MPCParams
+from .mpc import MPCSpec as MPCSpec
+from .mpc import OCPSolution as OCPSolution
+from .mpc import OCPStatus as OCPStatus
+from .mpc import solve_linear_ocp as solve_linear_ocp
+from .mpc import solve_nonlinear_ocp as solve_nonlinear_ocp
+
+# controllers
+from .control import Controller as Controller
+from .control import StepInfo as StepInfo
+from .control import ideal_mpc as ideal_mpc
+from .control import smooth_mpc as smooth_mpc
+from .control import time_triggered_mpc as time_triggered_mpc
+
+# simulate
+from .plant import Plant as Plant
+from .simulate import Trajectory as Trajectory
+from .simulate import sample_disturbance as sample_disturbance
+from .simulate import simulate as simulate
+
+# the paper's arm and its tasks (the edge)
+from .arm import arm_setup as arm_setup
+from .arm import reaching_task as reaching_task
+from .arm import tracking_task as tracking_task
+from .plants.analytic import analytic_arm_plant as analytic_arm_plant
+
+try:
+    __version__ = version("jaxmpc")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
+    # dynamics, linearize
+    "euler",
+    "rk4",
     "AffineModel",
+    "linearize",
+    "linearize_trajectory",
+    "rollout",
+    # bounds
     "Box",
-    "Controller",
+    "hessian_block_bounds",
+    "hessian_bound",
+    "lipschitz_constants",
+    "mismatch_bound",
+    "paper_linearization_bound",
+    "taylor_remainder_bound",
+    "total_disturbance",
+    # tube
+    "Tube",
+    "robust_tube",
+    "closed_loop_curvature",
+    "norm_radius",
+    "paper_radius",
+    "support_tightening",
+    # ocp and solvers
     "LQOCP",
+    "Prediction",
+    "condense",
+    "expand",
+    "RiccatiSolution",
+    "RiccatiStatus",
+    "reduced_lqr",
+    "solve_dare",
+    "QP",
+    "QPSolution",
+    "QPStatus",
+    "solve_qp",
+    # mpc
     "MPCParams",
     "MPCSpec",
     "OCPSolution",
     "OCPStatus",
-    "Plant",
-    "Prediction",
-    "QP",
-    "QPSolution",
-    "QPStatus",
-    "RiccatiSolution",
-    "RiccatiStatus",
-    "StepInfo",
-    "Trajectory",
-    "Tube",
-    "analytic_arm_plant",
-    "arm_setup",
-    "certified_tube",
-    "closed_loop_curvature",
-    "condense",
-    "euler",
-    "expand",
-    "hessian_block_bounds",
-    "hessian_bound",
-    "ideal_mpc",
-    "linearize",
-    "linearize_trajectory",
-    "lipschitz_constants",
-    "mismatch_bound",
-    "norm_radius",
-    "paper_linearization_bound",
-    "paper_radius",
-    "reaching_task",
-    "reduced_lqr",
-    "rk4",
-    "rollout",
-    "sample_disturbance",
-    "simulate",
-    "smooth_mpc",
-    "solve_dare",
     "solve_linear_ocp",
     "solve_nonlinear_ocp",
-    "solve_qp",
-    "support_tightening",
-    "taylor_remainder_bound",
+    # controllers
+    "Controller",
+    "StepInfo",
+    "ideal_mpc",
+    "smooth_mpc",
     "time_triggered_mpc",
-    "total_disturbance",
+    # simulate
+    "Plant",
+    "Trajectory",
+    "sample_disturbance",
+    "simulate",
+    # the paper's arm
+    "arm_setup",
+    "reaching_task",
     "tracking_task",
+    "analytic_arm_plant",
 ]

@@ -7,7 +7,7 @@ Notation: `z = (x, u)`, `F: R^nx x R^nu -> R^nx` a discrete model, `H_i(z) = d^2
       ||F(z) - F(zbar) - DF(zbar)(z - zbar)||_2 <= 1/2 eta_H ||z - zbar||_2^2.
   `hessian_bound` evaluates `||H||` on a batch of points (uniform samples of the box, its
   vertices and centre) and multiplies the largest value by `1 + margin`. That is an estimate:
-  for a model with a known closed form, compare with a certified bound (the arm has one,
+  for a model with a known closed form, compare with a proven bound (the arm has one,
   `arm_hessian_bound`).
 * Lipschitz constants (paper's Assumption 2): `l1 >= sup ||dF/dx||_2`, `l2 >= sup ||dF/du||_2`
   over the box (convex, so the mean value theorem applies).
@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _checks as checks
+from ._linalg import spectral_norm
 from .dynamics import DiscreteModel
 
 
@@ -37,13 +38,17 @@ class Box(NamedTuple):
     u_upper: jax.Array
 
 
-class SampledBound(NamedTuple):
-    """`value = (1 + margin) * sampled_max`; `samples` is the number of points evaluated."""
+class EstimatedBound(NamedTuple):
+    """A sampled estimate of a supremum, not a proof: `value = (1 + margin) * sampled_max`
+    over `samples` points of the box. A larger value may exist between the samples; a tube
+    built on it is an estimate too (`label`)."""
 
     value: jax.Array
     sampled_max: jax.Array
     margin: float
     samples: int
+
+    label = "estimated"  # class constant, not a pytree leaf
 
 
 def check_box(box: Box) -> Box:
@@ -94,21 +99,16 @@ def hessian_block_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: An
 
     H = jax.hessian(Fz)(jnp.concatenate([x, u]))
     blocks = (H[:, :nx, :nx], H[:, :nx, nx:], H[:, nx:, nx:])
-    return jnp.stack([jnp.sqrt(jnp.sum(_spectral(b) ** 2)) for b in blocks])
+    return jnp.stack([jnp.sqrt(jnp.sum(spectral_norm(b) ** 2)) for b in blocks])
 
 
-def _spectral(M):
-    gram = jnp.swapaxes(M, -1, -2) @ M
-    return jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(gram)[..., -1], 0.0))
-
-
-def _sampled_max(pointwise, params, box, key, samples, margin) -> SampledBound:
+def _sampled_max(pointwise, params, box, key, samples, margin) -> EstimatedBound:
     """Evaluate `pointwise(x, u, params)` on the box's sample points (jitted, vmapped) and
     return its largest value (per output entry) times `1 + margin`."""
     xs, us = _evaluation_points(key, box, samples)
     values = jax.jit(jax.vmap(pointwise, (0, 0, None)))(xs, us, params)
     top = jnp.max(values, axis=0)
-    return SampledBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+    return EstimatedBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
 
 
 def hessian_block_bounds(
@@ -118,7 +118,7 @@ def hessian_block_bounds(
     key: jax.Array,
     samples: int = 20_000,
     margin: float = 0.1,
-) -> SampledBound:
+) -> EstimatedBound:
     """Estimates `(eta_xx, eta_xu, eta_uu)` (a `(3,)` value) of the Hessian blocks over `box`,
     for `tube.closed_loop_curvature`."""
     box = check_box(box)
@@ -155,7 +155,7 @@ def hessian_bound(
     key: jax.Array,
     samples: int = 20_000,
     margin: float = 0.1,
-) -> SampledBound:
+) -> EstimatedBound:
     """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
@@ -169,7 +169,7 @@ def lipschitz_constants(
     key: jax.Array,
     samples: int = 20_000,
     margin: float = 0.1,
-) -> tuple[SampledBound, SampledBound]:
+) -> tuple[EstimatedBound, EstimatedBound]:
     """Estimate `(l1, l2)` of Assumption 2 over `box`."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
@@ -177,7 +177,7 @@ def lipschitz_constants(
         lambda x, u, p: jnp.stack(jacobian_norms(F, x, u, p)), params, box, key, samples, margin
     )
     return tuple(
-        SampledBound(both.value[i], both.sampled_max[i], margin, both.samples) for i in (0, 1)
+        EstimatedBound(both.value[i], both.sampled_max[i], margin, both.samples) for i in (0, 1)
     )
 
 
@@ -189,7 +189,7 @@ def mismatch_bound(
     key: jax.Array,
     samples: int = 20_000,
     margin: float = 0.1,
-) -> SampledBound:
+) -> EstimatedBound:
     """Estimate `sup ||F_true - F_model||` over `box` (plant versus nominal model)."""
     box = check_box(box)
     _check_sampling(samples, margin, F_true, key)

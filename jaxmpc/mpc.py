@@ -6,11 +6,15 @@ linear OCP, here with stage-wise linearization of the warm start: a real-time it
 OCP 1 repeats it from the new plan until the inputs stop changing (Gauss-Newton SQP with full
 steps; a fixed point satisfies the first-order conditions of OCP 1).
 
+Warm starts: the QP variables are the stacked inputs `z = vec(u_0..u_{N-1})`, so the previous
+period's QP solution advanced by the period (`ocp.shift_solution`: primal, multipliers and with
+them the active set) seeds the next solve; inside the SQP each QP starts from the last one's
+solution. The terminal weight (`terminal_weight`) is solved once per OCP.
+
 `MPCSpec` holds what is static (functions, sizes, iteration counts); `MPCParams` holds arrays
 that may be traced (weights, bounds, reference, model parameters, disturbance bounds).
 """
 
-import enum
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -20,15 +24,28 @@ import numpy as np
 
 from . import _checks as checks
 from .dynamics import DiscreteModel
-from .linearize import linearize_trajectory, rollout
-from .ocp import LQOCP, Prediction, check_prediction, condense, cost, expand
+from .linearize import AffineModel, linearize_trajectory, rollout
+from .ocp import LQOCP, Prediction, check_prediction, condense, cost, expand, zero_solution
 from .solvers.lqr import RiccatiSolution
 from .solvers.qp import QPSolution, solve_qp
+from .solvers.status import StatusCode
 
 
 class MPCSpec(NamedTuple):
-    """Static description. `terminal(x_ref_N, model_params, Q, R) -> RiccatiSolution` gives
-    the terminal weight `P` and the ancillary gain `K` at a state."""
+    """Static description (functions, sizes, iteration counts).
+
+    `lqr(x, model_params, Q, R) -> RiccatiSolution` is the infinite-horizon LQR of the nominal
+    model linearized at the state `x: (nx,)` (`P: (nx, nx)`, `K: (nu, nx)`). It serves twice
+    per tick, at two states: its `P` at the last reference state of the horizon is the OCP's
+    terminal weight (`terminal_weight`), and its `K` at a plan's first state is the smooth
+    MPC's ancillary feedback gain (`u = v + K (x - x*)`).
+
+    `nonlinear_rows` (default all) are the rows the tube bounds. `linear_rows` (default `None`:
+    no claim) declares state rows `I` whose nominal dynamics are exactly affine in `(x_I, u)`,
+    depend on no other state row, and equal the plant's up to the additive disturbance (the
+    arm's angles: `th+ = th + delta u`). Where they cover `state_rows` and `nonlinear_rows`, the
+    smooth MPC checks the structure at run time and then uses the proven tube of these rows
+    (`control.tightening`)."""
 
     model: DiscreteModel
     horizon: int
@@ -36,10 +53,12 @@ class MPCSpec(NamedTuple):
     nx: int
     nu: int
     state_rows: tuple[int, ...]
-    terminal: Callable[..., RiccatiSolution]
+    lqr: Callable[..., RiccatiSolution]
     nonlinear_rows: tuple[int, ...] | None = None
+    linear_rows: tuple[int, ...] | None = None
     qp_iterations: int = 50
     qp_tol: float = 1e-9
+    qp_method: str = "ipm"
     sqp_iterations: int = 30
     sqp_tol: float = 1e-7
 
@@ -61,10 +80,13 @@ class MPCParams(NamedTuple):
     eta_w: jax.Array
     eta_H: jax.Array
     curvature: jax.Array
+    u_ref: jax.Array | None = None
+    u_safe: jax.Array | None = None
 
 
-class OCPStatus(enum.IntEnum):
-    """QP statuses 0-4 (see `qp.QPStatus`), plus the SQP's own."""
+class OCPStatus(StatusCode):
+    """QP statuses 0-4 (see `qp.QPStatus`), plus the SQP's own; one vocabulary with
+    remedies (`solvers.status.CODES`; `OCPStatus(s).remedy`)."""
 
     SOLVED = 0
     QP_MAX_ITER = 1
@@ -95,6 +117,23 @@ def reference_window(params: MPCParams, t, length: int) -> jax.Array:
     return params.reference[index]
 
 
+def input_reference(spec: MPCSpec, params: MPCParams, t, length: int) -> jax.Array:
+    """Rows `t .. t + length - 1` of `params.u_ref` (held at its last row): `(length, nu)`;
+    zeros where `params.u_ref` is `None`."""
+    if params.u_ref is None:
+        return jnp.zeros((length, spec.nu), params.Q.dtype)
+    index = jnp.minimum(t + jnp.arange(length), params.u_ref.shape[0] - 1)
+    return params.u_ref[index]
+
+
+def safe_inputs(spec: MPCSpec, params: MPCParams, length: int, dtype) -> jax.Array:
+    """`params.u_safe` repeated `(length, nu)` (zeros where it is `None`): the input before
+    the first plan and once a plan runs out."""
+    if params.u_safe is None:
+        return jnp.zeros((length, spec.nu), dtype)
+    return jnp.broadcast_to(params.u_safe.astype(dtype), (length, spec.nu))
+
+
 def shift_guess(spec: MPCSpec, params: MPCParams, x0, us, steps) -> Prediction:
     """Drop the first `steps` inputs of `us: (N, nu)` (repeating the last), roll out from `x0`."""
     N = us.shape[0]
@@ -103,13 +142,46 @@ def shift_guess(spec: MPCSpec, params: MPCParams, x0, us, steps) -> Prediction:
     return Prediction(rollout(spec.model, x0, shifted, params.model), shifted)
 
 
-def build_ocp(spec: MPCSpec, params: MPCParams, x0, guess: Prediction, t, x_tight, u_tight):
+def cold_guess(spec: MPCSpec, params: MPCParams, x0) -> Prediction:
+    """Zero inputs `(N, nu)` and their nominal rollout from `x0: (nx,)`: the guess of a first
+    solve."""
+    us = safe_inputs(spec, params, spec.horizon, jnp.asarray(x0).dtype)
+    return Prediction(rollout(spec.model, x0, us, params.model), us)
+
+
+def linearize_guess(spec: MPCSpec, params: MPCParams, guess: Prediction) -> AffineModel:
+    """The nominal model linearized at each stage of `guess`: leaves `(N, ...)`."""
+    return linearize_trajectory(spec.model, guess.xs[:-1], guess.us, params.model)
+
+
+def terminal_weight(spec: MPCSpec, params: MPCParams, t) -> RiccatiSolution:
+    """`spec.lqr` at the reference state of sample `t + N` (the end of the horizon of a plan
+    starting at sample `t`): its `P` is the terminal weight."""
+    x_ref_N = reference_window(params, t, spec.horizon + 1)[-1]
+    return spec.lqr(x_ref_N, params.model, params.Q, params.R)
+
+
+def build_ocp(
+    spec: MPCSpec,
+    params: MPCParams,
+    x0,
+    guess: Prediction,
+    t,
+    x_tight,
+    u_tight,
+    model: AffineModel | None = None,
+    terminal: RiccatiSolution | None = None,
+):
     """The LQ OCP linearized along `guess`, with bounds tightened by `x_tight: (N, nx)`,
-    `u_tight: (N, nu)`; returns `(LQOCP, RiccatiSolution)`."""
+    `u_tight: (N, nu)`; returns `(LQOCP, RiccatiSolution)`. `model` (the linearization along
+    `guess`, `linearize_guess`) and `terminal` (`terminal_weight(spec, params, t)`) are
+    computed here unless the caller already has them."""
     N = spec.horizon
-    model = linearize_trajectory(spec.model, guess.xs[:-1], guess.us, params.model)
+    if model is None:
+        model = linearize_guess(spec, params, guess)
     x_ref = reference_window(params, t, N + 1)
-    terminal = spec.terminal(x_ref[-1], params.model, params.Q, params.R)
+    if terminal is None:
+        terminal = terminal_weight(spec, params, t)
     dtype = model.A.dtype
     ocp = LQOCP(
         model=model,
@@ -118,7 +190,7 @@ def build_ocp(spec: MPCSpec, params: MPCParams, x0, guess: Prediction, t, x_tigh
         P=terminal.P.astype(dtype),
         x0=x0,
         x_ref=x_ref.astype(dtype),
-        u_ref=jnp.zeros((N, spec.nu), dtype),
+        u_ref=input_reference(spec, params, t, N).astype(dtype),
         x_lower=params.x_lower + x_tight,
         x_upper=params.x_upper - x_tight,
         u_lower=params.u_lower + u_tight,
@@ -136,12 +208,29 @@ def solve_linear_ocp(
     x_tight,
     u_tight,
     warm_start: QPSolution | None = None,
+    model: AffineModel | None = None,
+    terminal: RiccatiSolution | None = None,
 ) -> OCPSolution:
-    """One linearize + condense + QP solve (OCP 2)."""
+    """One linearize + condense + QP solve (OCP 2).
+
+    `warm_start`: a `QPSolution` of this QP's shape (e.g. the previous period's, advanced by
+    `ocp.shift_solution`) seeding the QP solver; `None` starts it cold. `model` and
+    `terminal`: see `build_ocp` (pass them to avoid computing them twice)."""
     check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
-    ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight)
+    check_precomputed(spec, model, terminal)
+    return _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, model, terminal)
+
+
+def _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, model, terminal):
+    ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight, model, terminal)
     qp = condense(ocp, spec.state_rows)
-    sol = solve_qp(qp, warm_start=warm_start, max_iter=spec.qp_iterations, tol=spec.qp_tol)
+    sol = solve_qp(
+        qp,
+        warm_start=warm_start,
+        max_iter=spec.qp_iterations,
+        tol=spec.qp_tol,
+        method=spec.qp_method,
+    )
     us = expand(ocp, sol.z).us
     plan = Prediction(rollout(spec.model, x0, us, params.model), us)
     status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status).astype(
@@ -158,20 +247,34 @@ def solve_nonlinear_ocp(
     t,
     x_tight=None,
     u_tight=None,
+    warm_start: QPSolution | None = None,
+    model: AffineModel | None = None,
 ) -> OCPSolution:
     """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
-    (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop)."""
+    (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop).
+
+    The terminal weight is solved once, before the loop (it depends on `t` only). Each QP is
+    warm-started from the previous iteration's QP solution; the first from `warm_start` (e.g.
+    the previous sample's, advanced by `ocp.shift_solution`), or, without one, from the
+    guess's inputs with zero multipliers (`ocp.zero_solution`). `model`: the linearization
+    along `guess` when the caller has it (used by the first iteration)."""
     check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
+    check_precomputed(spec, model, None)
     N = spec.horizon
     dtype = guess.xs.dtype
     x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight
     u_tight = jnp.zeros((N, spec.nu), dtype) if u_tight is None else u_tight
+    terminal = terminal_weight(spec, params, t)
 
-    def linear(plan):
-        return solve_linear_ocp(spec, params, x0, plan, t, x_tight, u_tight)
+    def linear(plan, warm, given=None):
+        return _solve_linear(spec, params, x0, plan, t, x_tight, u_tight, warm, given, terminal)
 
-    template = jax.eval_shape(linear, guess)
-    start = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template)._replace(plan=guess)
+    if warm_start is None:
+        rows = len(spec.state_rows)
+        warm_start = zero_solution(N, spec.nu, rows, dtype)._replace(z=guess.us.reshape(-1))
+    template = jax.eval_shape(linear, guess, warm_start)
+    start = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template)
+    start = start._replace(plan=guess, qp=_like(warm_start, template.qp))
 
     def cond(carry):
         k, sol, step = carry
@@ -180,7 +283,11 @@ def solve_nonlinear_ocp(
 
     def body(carry):
         k, sol, _ = carry
-        new = linear(sol.plan)
+        given = None
+        if model is not None:  # the first iteration's linearization is the caller's
+            relinearize = lambda: linearize_guess(spec, params, sol.plan)  # noqa: E731
+            given = jax.lax.cond(k == 0, lambda: model, relinearize)
+        new = linear(sol.plan, sol.qp, given)
         step = jnp.max(jnp.abs(new.plan.us - sol.plan.us))
         return k + 1, new._replace(iterations=k + 1), step
 
@@ -190,6 +297,12 @@ def solve_nonlinear_ocp(
         (sol.status == 0) & (step > spec.sqp_tol), OCPStatus.SQP_NOT_CONVERGED, sol.status
     ).astype(jnp.int32)
     return sol._replace(status=status, iterations=k)
+
+
+def _like(tree, template):
+    """`tree` cast leaf by leaf to the dtypes of `template` (a pytree of arrays or
+    `ShapeDtypeStruct`s of the same structure): no dtype or weak-type drift in loop carries."""
+    return jax.tree.map(lambda a, s: jnp.asarray(a).astype(s.dtype), tree, template)
 
 
 def is_usable(status) -> jax.Array:
@@ -206,7 +319,7 @@ def check_spec(spec) -> None:
     if not isinstance(spec, MPCSpec):
         raise TypeError(f"spec: expected a jaxmpc.MPCSpec, got {type(spec).__name__}")
     checks.callable_("spec.model", spec.model)
-    checks.callable_("spec.terminal", spec.terminal)
+    checks.callable_("spec.lqr", spec.lqr)
     checks.integer("spec.horizon", spec.horizon, 1)
     checks.integer("spec.nx", spec.nx, 1)
     checks.integer("spec.nu", spec.nu, 1)
@@ -215,9 +328,9 @@ def check_spec(spec) -> None:
     checks.integer("spec.sqp_iterations", spec.sqp_iterations, 1)
     checks.positive_float("spec.qp_tol", spec.qp_tol)
     checks.positive_float("spec.sqp_tol", spec.sqp_tol)
-    for field in ("state_rows", "nonlinear_rows"):
+    for field in ("state_rows", "nonlinear_rows", "linear_rows"):
         rows = getattr(spec, field)
-        if rows is None and field == "nonlinear_rows":
+        if rows is None and field != "state_rows":
             continue
         if not isinstance(rows, tuple) or not all(
             isinstance(r, int) and not isinstance(r, bool) for r in rows
@@ -239,6 +352,7 @@ def check_params(spec, params) -> None:
     if not isinstance(params, MPCParams):
         raise TypeError(f"params: expected a jaxmpc.MPCParams, got {type(params).__name__}")
     nx, nu = spec.nx, spec.nu
+    check_model_output(spec, params)
     checks.as_array("params.Q", params.Q, shape=(nx, nx))
     checks.as_array("params.R", params.R, shape=(nu, nu))
     for name, n in (("x_lower", nx), ("x_upper", nx), ("u_lower", nu), ("u_upper", nu)):
@@ -247,6 +361,13 @@ def check_params(spec, params) -> None:
     if np.shape(params.reference)[0] < 1:
         raise ValueError("params.reference: expected at least one row, got shape (0, nx)")
     checks.as_array("params.curvature", params.curvature, shape=(3,))
+    if params.u_ref is not None:
+        checks.as_array("params.u_ref", params.u_ref, shape=(None, nu))
+        checks.finite("params.u_ref", params.u_ref)
+    if params.u_safe is not None:
+        checks.as_array("params.u_safe", params.u_safe, shape=(nu,))
+        checks.inside("params.u_safe", params.u_safe, params.u_lower, params.u_upper,
+                      bound_names=("params.u_lower", "params.u_upper"))
     checks.semidefinite("params.Q", params.Q)
     checks.semidefinite("params.R", params.R, definite=True)
     checks.ordered("params.x_lower", params.x_lower, "params.x_upper", params.x_upper)
@@ -263,16 +384,43 @@ def check_params(spec, params) -> None:
                 checks.finite(f"params.model (leaf {i})", leaf)
 
 
-def check_state(name: str, x, nx: int) -> Any:
-    """A floating `(nx,)` state; finite where concrete."""
+def check_model_output(spec, params) -> None:
+    """`spec.model(x: (nx,), u: (nu,), params.model)` evaluates (abstractly) to `(nx,)`: a
+    wrong `spec.nx` or model is named here, not as a `scan` carry error later."""
+    dtype = jnp.result_type(jnp.asarray(params.Q).dtype, jnp.float32)
+    x = jax.ShapeDtypeStruct((spec.nx,), dtype)
+    u = jax.ShapeDtypeStruct((spec.nu,), dtype)
+    try:
+        out = jax.eval_shape(spec.model, x, u, params.model)
+    except Exception as err:  # the user's model on inputs of the declared sizes
+        raise ValueError(
+            f"spec.model(x, u, params.model) failed for x: ({spec.nx},), u: ({spec.nu},) "
+            f"(spec.nx, spec.nu): {type(err).__name__}: {err}"
+        ) from err
+    if getattr(out, "shape", None) != (spec.nx,):
+        raise ValueError(
+            f"spec.model(x, u, params.model) returned shape {getattr(out, 'shape', None)} for "
+            f"x: ({spec.nx},), u: ({spec.nu},); expected ({spec.nx},) (spec.nx = {spec.nx})"
+        )
+
+
+def check_state(name: str, x, nx: int, dtype=None) -> Any:
+    """A floating `(nx,)` state (of `dtype` where given: no silent promotion in a loop
+    carry); finite where concrete."""
     x = checks.as_array(name, x, shape=(nx,))
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        raise TypeError(f"{name}: expected a floating state, got dtype {x.dtype}")
+    if dtype is not None and x.dtype != dtype:
+        raise TypeError(
+            f"{name}: expected dtype {dtype} (the dtype of params.Q), got {x.dtype}; cast it"
+        )
     checks.finite(name, x)
     return x
 
 
 def check_initial_state(spec, params, x0) -> None:
     """`x0: (nx,)` finite and inside the state bounds on `spec.state_rows`."""
-    check_state("x0", x0, spec.nx)
+    check_state("x0", x0, spec.nx, jnp.asarray(params.Q).dtype)
     checks.inside("x0", x0, params.x_lower, params.x_upper, spec.state_rows)
 
 
@@ -288,3 +436,20 @@ def check_ocp_call(spec, params, x0, guess, t, x_tight=None, u_tight=None) -> No
         if value is not None:
             checks.as_array(name, value, shape=(spec.horizon, n))
             checks.nonnegative(name, value)
+
+
+def check_precomputed(spec, model, terminal) -> None:
+    """The optional `model` (an `AffineModel` with leaves `(N, nx, nx)`, `(N, nx, nu)`,
+    `(N, nx)`) and `terminal` (a `RiccatiSolution` with `P: (nx, nx)`) of `build_ocp`."""
+    N, nx, nu = spec.horizon, spec.nx, spec.nu
+    if model is not None:
+        if not isinstance(model, AffineModel):
+            raise TypeError(f"model: expected a jaxmpc.AffineModel, got {type(model).__name__}")
+        for name, shape in (("A", (N, nx, nx)), ("B", (N, nx, nu)), ("c", (N, nx))):
+            checks.as_array(f"model.{name}", getattr(model, name), shape=shape)
+    if terminal is not None:
+        if not isinstance(terminal, RiccatiSolution):
+            raise TypeError(
+                f"terminal: expected a jaxmpc.RiccatiSolution, got {type(terminal).__name__}"
+            )
+        checks.as_array("terminal.P", terminal.P, shape=(nx, nx))

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import AffineModel
-from .solvers.qp import QP
+from .solvers.qp import QP, QPSolution
 
 
 class LQOCP(NamedTuple):
@@ -137,6 +137,41 @@ def expand(ocp: LQOCP, z: jax.Array) -> Prediction:
 
     _, xs = jax.lax.scan(body, ocp.x0, (A, B, ocp.model.c, us))
     return Prediction(jnp.concatenate([ocp.x0[None], xs]), us)
+
+
+def shift_solution(sol: QPSolution, steps, horizon: int) -> QPSolution:
+    """A condensed QP's solution advanced by `steps` stages: the warm start of the QP one
+    period later.
+
+    `condense` orders `z: (N nu,)`, `y: (N r,)` (the `r = len(state_rows)` state rows of each
+    stage) and `y_box: (N nu,)` by stage, so each is viewed as `(N, -1)`; stage `k` takes
+    stage `min(k + steps, N - 1)` (the first `steps` stages are dropped, the last one is
+    repeated, as `mpc.shift_guess` does with the inputs). `steps` may be traced; the active
+    set (the signs of the multipliers) shifts with them. Other fields are kept.
+    """
+    index = jnp.minimum(jnp.arange(horizon) + steps, horizon - 1)
+
+    def shift(v):
+        return v.reshape(horizon, -1)[index].reshape(-1)
+
+    return sol._replace(z=shift(sol.z), y=shift(sol.y), y_box=shift(sol.y_box))
+
+
+def zero_solution(horizon: int, nu: int, rows: int, dtype) -> QPSolution:
+    """The condensed QP's solution with every entry 0 (`z, y_box: (N nu,)`, `y: (N rows,)`
+    for `rows` state rows per stage): a warm start without information, and the template of
+    the one the controllers carry."""
+    zero = jnp.zeros((), dtype)
+    n = horizon * nu
+    return QPSolution(
+        z=jnp.zeros((n,), dtype),
+        y=jnp.zeros((horizon * rows,), dtype),
+        y_box=jnp.zeros((n,), dtype),
+        status=jnp.int32(0),
+        iterations=jnp.int32(0),
+        primal_residual=zero,
+        dual_residual=zero,
+    )
 
 
 def cost(ocp: LQOCP, prediction: Prediction) -> jax.Array:

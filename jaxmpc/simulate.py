@@ -12,7 +12,7 @@ parameters) for Monte Carlo. Disturbance samplers draw `(steps, nx)` sequences w
 
 Faults (`Faults`, optional): a per-sample schedule of computation overruns, missing or NaN
 measurements and disturbance scaling, threaded to `controller.step` as a
-`controllers.StepFault`; `faults.py` draws random schedules.
+`control.StepFault`; `faults.py` draws random schedules.
 """
 
 from typing import Any, NamedTuple
@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _checks as checks
-from .control.controllers import Controller, StepFault, StepInfo
+from .control.base import Controller, StepFault, StepInfo
 from .plant import Plant
 
 DISTURBANCES = ("uniform_ball", "sphere", "constant", "bang_bang", "zero")

@@ -8,15 +8,21 @@ collects the disturbance, the plant/model mismatch and the linearization remaind
 * `paper_radius`: the paper's `(lam^m - 1) / (lam - 1) eta` with `lam = max |eig A|`. It is
   exact for `A = lam I` but NOT a bound in general: for non-normal `A`, `||A^i||` can exceed
   `lam^i` (the arm's Euler model has all eigenvalues 1 yet `||A^i||` grows with `i`).
-* `norm_radius`: `r_k = eta sum_{s<k} ||Phi(k, s+1)||_2`, a certified bound for any `A_k`.
+* `norm_radius`: `r_k = eta sum_{s<k} ||Phi(k, s+1)||_2`, a bound for any `A_k` (given `eta`).
 * `support_tightening`: for a direction `d`, the exact worst case `sup d' e_k =
   eta sum_s ||Phi(k, s+1)' d||_2` (support function of a sum of ellipsoids). With `d` a unit
   coordinate vector it tightens a box constraint exactly; with `d` a row of `K` it tightens the
   inputs (`U (-) K X_e`). It is never larger than `||d|| r_k`.
-* `certified_tube`: closes the loop on the linearization remainder. The remainder over a tube
+* `robust_tube`: closes the loop on the linearization remainder. The remainder over a tube
   of radius `r` is at most `1/2 c r^2` with `c = eta_H (1 + ||K||^2)`, or the sharper
-  `closed_loop_curvature` from Hessian blocks; it enlarges `eta`, and the fixed point is found
-  by a few monotone iterations.
+  `closed_loop_curvature` from Hessian blocks; it enlarges `eta`. With `u = max_k r_k / eta`
+  and `g = c / 2`, a tube is self-consistent iff `eta >= eta_w + g u^2 eta^2`; the smallest
+  such `eta` is the smaller root of `g u^2 eta^2 - eta + eta_w = 0`,
+      `eta* = (1 - sqrt(1 - 4 g u^2 eta_w)) / (2 g u^2) = 2 eta_w / (1 + sqrt(1 - 4 g u^2 eta_w))`,
+  which exists iff `4 g u^2 eta_w <= 1`: `eta_w_max = 1 / (4 g u^2)` is the largest
+  disturbance-plus-mismatch bound for which the tube settles. The radii are a proof *given*
+  their inputs: a tube is only as certain as `eta_w` and `c` (see `bounds`: sampled bounds are
+  estimates).
 * `terminal_radius`: the largest `eps` with `K x` inside the input box on `{x : ||x||_P <= eps}`.
 """
 
@@ -27,13 +33,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from ._linalg import safe_sqrt, spectral_norm
 
 
 class Tube(NamedTuple):
-    """`radius: (L + 1,)` certified radii at steps `0..L`; `eta`: the per-step bound used."""
+    """A tube along a nominal trajectory.
+
+    Attributes:
+      radius: `(L + 1,)` radii at steps `0..L` (`inf` where `settled` is false).
+      eta: scalar, the per-step bound used: disturbance, mismatch and remainder (`inf` where
+        `settled` is false).
+      settled: bool scalar, the remainder fixed point exists (`eta_w <= eta_w_max`).
+      eta_w_max: scalar, the largest `eta_w` for which it exists (`inf` without curvature).
+    """
 
     radius: jax.Array
     eta: jax.Array
+    settled: jax.Array
+    eta_w_max: jax.Array
 
 
 def paper_radius(lam, eta, m):
@@ -77,38 +94,50 @@ def transition_stack(Acl: jax.Array) -> jax.Array:
 
 
 def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax.Array:
-    """Certified radii `(L + 1,)`: `r_k = eta sum_{s<k} ||M Phi(k, s+1)||_2`, `r_0 = 0`.
+    """Radii `(L + 1,)`: `r_k = eta sum_{s<k} ||M Phi(k, s+1)||_2`, `r_0 = 0` (a bound given
+    `eta`).
 
     `projection: (p, n)` (`M`, default `I`) bounds `||M e_k||` instead, e.g. the angles only."""
     check_tube_call(Acl, projection=projection, eta=eta)
-    stack = transition_stack(Acl)
-    if projection is not None:
-        stack = jnp.einsum("pn,ksnm->kspm", projection, stack)
-    return eta * jnp.sum(spectral_norm(stack), axis=-1)
-
-
-def spectral_norm(M: jax.Array) -> jax.Array:
-    """`||M||_2` over the last two axes, as `sqrt(lambda_max(M M'))` of the smaller Gram matrix
-    (cheaper than an SVD for the small blocks here)."""
-    p, n = M.shape[-2:]
-    gram = M @ jnp.swapaxes(M, -1, -2) if p <= n else jnp.swapaxes(M, -1, -2) @ M
-    return _safe_sqrt(jnp.linalg.eigvalsh(gram)[..., -1])
-
-
-def _safe_sqrt(x):
-    """`sqrt(max(x, 0))` with a zero (not NaN) derivative at 0: the transition blocks of
-    steps not yet reached are exactly zero."""
-    positive = x > 0.0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+    return _scaled(eta, _unit_radius(transition_stack(Acl), projection))
 
 
 def support_tightening(Acl: jax.Array, eta, directions: jax.Array) -> jax.Array:
     """`h: (L + 1, r)`, `h[k, j] = sup d_j' e_k = eta sum_s ||Phi(k, s+1)' d_j||_2` for
     `directions: (r, n)` (rows `d_j`)."""
     check_tube_call(Acl, directions=directions, eta=eta)
-    stack = transition_stack(Acl)
-    rows = jnp.einsum("jn,ksnm->ksjm", directions, stack)
-    return eta * jnp.sum(_safe_sqrt(jnp.sum(rows**2, axis=-1)), axis=1)
+    return _scaled(eta, _unit_support(transition_stack(Acl), directions))
+
+
+def _pairs(L: int):
+    """Static indices `(k, s)`, `0 <= s < k <= L`: the blocks of `transition_stack` that are
+    not structurally zero (about half of them), sorted by `k`."""
+    return np.tril_indices(L + 1, -1, L)
+
+
+def _unit_radius(stack: jax.Array, projection) -> jax.Array:
+    """`(L + 1,)`: `sum_{s<k} ||M Phi(k, s+1)||_2` from `stack: (L + 1, L, n, n)`."""
+    k, s = _pairs(stack.shape[1])
+    blocks = stack[k, s]
+    if projection is not None:
+        blocks = jnp.einsum("pn,Pnm->Ppm", projection.astype(stack.dtype), blocks)
+    zero = jnp.zeros((stack.shape[0],), stack.dtype)
+    return zero.at[k].add(spectral_norm(blocks), indices_are_sorted=True)
+
+
+def _unit_support(stack: jax.Array, directions) -> jax.Array:
+    """`(L + 1, r)`: `sum_{s<k} ||Phi(k, s+1)' d_j||_2` from `stack: (L + 1, L, n, n)`."""
+    k, s = _pairs(stack.shape[1])
+    rows = jnp.einsum("jn,Pnm->Pjm", directions.astype(stack.dtype), stack[k, s])
+    zero = jnp.zeros((stack.shape[0], directions.shape[0]), stack.dtype)
+    lengths = safe_sqrt(jnp.sum(rows**2, axis=-1))
+    return zero.at[k].add(lengths, indices_are_sorted=True)
+
+
+def _scaled(eta, unit):
+    """`eta * unit` with `0` where `unit == 0` (so an unsettled tube's `eta = inf` gives
+    `inf` radii from step 1 on, never `inf * 0 = NaN` at step 0)."""
+    return jnp.where(unit > 0.0, eta * unit, 0.0)
 
 
 def closed_loop_curvature(blocks, K_norm):
@@ -127,13 +156,12 @@ def closed_loop_curvature(blocks, K_norm):
     return eta_xx + 2.0 * eta_xu * K_norm + eta_uu * K_norm**2
 
 
-def certified_tube(
+def robust_tube(
     Acl: jax.Array,
     eta_w,
     eta_H,
     K_norm,
     projection: jax.Array | None = None,
-    iterations: int = 6,
     curvature=None,
 ) -> Tube:
     """Radii `(L + 1,)` of `||M e_k||` that also cover the linearization remainder.
@@ -142,28 +170,99 @@ def certified_tube(
     dynamics `e+ = F(x* + e, v + K e) - F(x*, v) - (A + B K) e` is at most
     `1/2 eta_H ||(e, K e)||^2 <= 1/2 eta_H (1 + ||K||^2) ||M e||^2` when `F` is nonlinear only
     in the coordinates `M e` and `K` acts only on them (for the arm: the angles; pass
-    `projection=None` to use the whole state). Starting from `eta = eta_w`, each iteration
-    recomputes the radii with `eta = eta_w + 1/2 eta_H (1 + ||K||^2) r_max^2`; the sequence is
-    nondecreasing. `tube_is_consistent` tells whether it settled (a fixed point exists only
-    for small enough tubes). `curvature` (e.g. `closed_loop_curvature`) replaces the factor
-    `eta_H (1 + ||K||^2)` when given.
+    `projection=None` to use the whole state). `curvature` (e.g. `closed_loop_curvature`)
+    replaces the factor `eta_H (1 + ||K||^2)` when given. The per-step bound is the smallest
+    fixed point of `eta = eta_w + 1/2 c (eta u)^2` in closed form (module docstring); where it
+    does not exist the tube is not settled and its radii are `inf`.
     """
     check_tube_call(Acl, projection=projection, eta_w=eta_w, eta_H=eta_H, K_norm=K_norm)
-    checks.integer("iterations", iterations, 1)
+    return _robust(
+        Acl,
+        eta_w,
+        eta_H,
+        K_norm,
+        projection,
+        curvature,
+        _unit_radius(transition_stack(Acl), projection),
+    )
+
+
+def _robust(Acl, eta_w, eta_H, K_norm, projection, curvature, unit) -> Tube:
     gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
+    eta, settled, eta_w_max = remainder_fixed_point(eta_w, gain * jnp.max(unit) ** 2, Acl.dtype)
+    return Tube(_scaled(eta, unit), eta, settled, eta_w_max)
+
+
+def robust_support(
+    Acl: jax.Array,
+    eta_w,
+    eta_H,
+    K_norm,
+    directions: jax.Array,
+    projection: jax.Array | None = None,
+    curvature=None,
+) -> tuple[Tube, jax.Array]:
+    """`robust_tube(Acl, eta_w, eta_H, K_norm, projection, curvature)` and the support
+    tightening `h: (L + 1, r)` of `directions: (r, n)` with its `eta` (as
+    `support_tightening(Acl, tube.eta, directions)`), from one transition stack."""
+    check_tube_call(Acl, projection=projection, directions=directions, eta_w=eta_w, eta_H=eta_H)
+    stack = transition_stack(Acl)
+    tube = _robust(
+        Acl, eta_w, eta_H, K_norm, projection, curvature, _unit_radius(stack, projection)
+    )
+    return tube, _scaled(tube.eta, _unit_support(stack, directions))
+
+
+def linear_support(
+    Acl: jax.Array, eta_w, directions: jax.Array, projection: jax.Array | None = None
+) -> tuple[Tube, jax.Array]:
+    """The tube of EXACTLY linear error dynamics `e+ = Acl_k e + d_k`, `||d_k|| <= eta_w` (no
+    remainder term, so no fixed point: it settles for every `eta_w`), and the support
+    tightening `h: (L + 1, r)` of `directions: (r, n)`. A proof given `eta_w` where the error
+    dynamics are exactly these (e.g. `control.tightening`'s check of `MPCSpec.linear_rows`).
+    Returns `(Tube(radius, eta_w, settled, inf), h)`; `settled` is false only for a negative or
+    non-finite `eta_w` (possible only under `jit`)."""
+    check_tube_call(Acl, projection=projection, directions=directions, eta_w=eta_w)
     eta = jnp.asarray(eta_w, Acl.dtype)
-    unit = norm_radius(Acl, 1.0, projection)
-    for _ in range(iterations):
-        eta = eta_w + gain * (eta * jnp.max(unit)) ** 2
-    return Tube(eta * unit, eta)
+    settled = jnp.isfinite(eta) & (eta >= 0.0)
+    eta = jnp.where(settled, eta, jnp.inf)
+    stack = transition_stack(Acl)
+    radius = _scaled(eta, _unit_radius(stack, projection))
+    tube = Tube(radius, eta, settled, jnp.asarray(jnp.inf, Acl.dtype))
+    return tube, _scaled(eta, _unit_support(stack, directions))
 
 
-def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol: float = 1e-3, curvature=None):
-    """True where the remainder at the tube's own radius fits inside `tube.eta`."""
+def remainder_fixed_point(eta_w, a, dtype=None):
+    """Smallest `eta >= 0` with `eta = eta_w + a eta^2` (`a >= 0`), in closed form.
+
+    Returns `(eta, settled, eta_w_max)`: `eta = 2 eta_w / (1 + sqrt(1 - 4 a eta_w))` where
+    `4 a eta_w <= 1` (`settled`), else `inf`; `eta_w_max = 1 / (4 a)` (`inf` at `a = 0`). A
+    negative or non-finite input (possible only under `jit`, where the argument checks cannot
+    see values) is never settled. The form is exact at `a = 0` and has finite derivatives
+    wherever `settled`."""
+    dtype = dtype or jnp.result_type(float)
+    eta_w, a = jnp.asarray(eta_w, dtype), jnp.asarray(a, dtype)
+    disc = 1.0 - 4.0 * a * eta_w
+    # Under jit a negative or non-finite input cannot raise: it leaves the tube unsettled.
+    valid = (eta_w >= 0.0) & (a >= 0.0) & jnp.isfinite(eta_w) & jnp.isfinite(a)
+    settled = (disc >= 0.0) & valid
+    root = jnp.sqrt(jnp.where(settled, disc, 1.0))
+    eta = jnp.where(settled, 2.0 * eta_w / (1.0 + root), jnp.inf)
+    positive = a > 0.0
+    eta_w_max = jnp.where(positive, 0.25 / jnp.where(positive, a, 1.0), jnp.inf)
+    eta_w_max = jnp.where(valid, eta_w_max, 0.0)
+    return eta, settled, eta_w_max
+
+
+def tube_is_consistent(tube: Tube, eta_w, eta_H, K_norm, rtol=None, curvature=None):
+    """True where the tube settled and the remainder at its own radius fits inside `tube.eta`
+    to `rtol` (default `100 eps` of the tube's dtype): an independent check of the closed
+    form in `robust_tube`."""
+    rtol = 100.0 * float(jnp.finfo(tube.eta.dtype).eps) if rtol is None else rtol
     r_max = jnp.max(tube.radius)
     gain = 0.5 * (eta_H * (1.0 + K_norm**2) if curvature is None else curvature)
     needed = eta_w + gain * r_max**2
-    return needed <= tube.eta * (1.0 + rtol)
+    return tube.settled & (needed <= tube.eta * (1.0 + rtol))
 
 
 def terminal_radius(P_reduced: jax.Array, K_reduced: jax.Array, u_bound: jax.Array):
@@ -196,3 +295,7 @@ def check_tube_call(Acl, projection=None, directions=None, **scalars) -> None:
             checks.as_array(name, value, shape=(None, n))
             checks.finite(name, value)
     checks.check_nonnegative(**{k: v for k, v in scalars.items() if v is not None})
+
+
+# Temporary: the old name, until the helpers' modules are renamed (removed before commit).
+certified_tube = robust_tube

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
-from .control.controllers import Controller
+from .control import Controller
 from .mpc import MPCParams
 from .plant import Plant
 from .simulate import Trajectory, sample_disturbance, simulate

@@ -25,7 +25,7 @@ PUBLIC = {
     "Tube",
     "analytic_arm_plant",
     "arm_setup",
-    "certified_tube",
+    "robust_tube",
     "closed_loop_curvature",
     "condense",
     "euler",

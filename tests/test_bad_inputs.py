@@ -11,7 +11,7 @@ import pytest
 import jaxmpc
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import StepFault
+from jaxmpc.control import StepFault
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import no_faults
 
@@ -445,22 +445,22 @@ CASES = [
     ),
     # tube
     (
-        "certified-Acl-2d",
-        lambda c: jaxmpc.certified_tube(jnp.eye(2), 0.1, 1.0, 1.0),
+        "robust-Acl-2d",
+        lambda c: jaxmpc.robust_tube(jnp.eye(2), 0.1, 1.0, 1.0),
         ValueError,
         ["Acl"],
     ),
     (
-        "certified-eta-negative",
-        lambda c: jaxmpc.certified_tube(ACL, -0.1, 1.0, 1.0),
+        "robust-eta-negative",
+        lambda c: jaxmpc.robust_tube(ACL, -0.1, 1.0, 1.0),
         ValueError,
         ["eta_w"],
     ),
     (
-        "certified-iterations",
-        lambda c: jaxmpc.certified_tube(ACL, 0.1, 1.0, 1.0, iterations=0),
+        "robust-K-norm-negative",
+        lambda c: jaxmpc.robust_tube(ACL, 0.1, 1.0, -1.0),
         ValueError,
-        ["iterations"],
+        ["K_norm"],
     ),
     (
         "norm-radius-projection",
@@ -511,7 +511,11 @@ def test_checks_do_not_break_jit_or_vmap(ctx):
     lam = jnp.array([0.5, 0.9, 1.0])
     r = jax.jit(jax.vmap(lambda l: jaxmpc.paper_radius(l, 0.1, 3)))(lam)
     assert np.all(np.isfinite(np.asarray(r)))
-    tube = jax.jit(lambda eta: jaxmpc.certified_tube(ACL, eta, 1.0, 1.0))(0.01)
-    assert tube.radius.shape == (5,)
+    tube = jax.jit(lambda eta: jaxmpc.robust_tube(ACL, eta, 1.0, 1.0))(0.01)
+    assert tube.radius.shape == (5,) and bool(tube.settled)
+    # Under jit a value check cannot raise: an invalid bound is reported, never a radius.
+    for eta_w in (-0.1, jnp.nan, jnp.inf):
+        bad = jax.jit(lambda eta: jaxmpc.robust_tube(ACL, eta, 1.0, 1.0))(eta_w)
+        assert not bool(bad.settled) and not np.any(np.isnan(np.asarray(bad.radius)))
     qp = jax.jit(lambda ocp: jaxmpc.condense(ocp))(_ocp())
     assert qp.H.shape == (3, 3)

@@ -5,9 +5,11 @@ import os
 import sys
 
 import pytest
+from _refs import require
 
-pytest.importorskip("clarabel")
-pytest.importorskip("osqp")
+require("clarabel")
+require("osqp")
+require("daqp")
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -35,8 +37,7 @@ def test_correctness_stage_agrees_with_clarabel_and_osqp():
     assert jax_row["replay_max_du"] <= 1e-9
     for peer in ("clarabel", "osqp"):
         assert rows[peer]["agree"], rows[peer]
-    if "daqp" in rows:
-        assert rows["daqp"]["agree"], rows["daqp"]
+    assert rows["daqp"]["agree"], rows["daqp"]
 
 
 def test_batch_sizes():

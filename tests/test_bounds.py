@@ -47,7 +47,7 @@ def test_hessian_bound_exceeds_fresh_samples():
     assert float(jnp.max(fresh)) >= float(bound.value) / 1.1 * 0.98
 
 
-def test_certified_arm_hessian_bound_covers_euler_model():
+def test_proven_arm_hessian_bound_covers_euler_model():
     eta = arm.arm_hessian_bound(PARAMS, U_MAX, DELTA)
     l_max = math.sqrt(10.0)
     np.testing.assert_allclose(
@@ -87,7 +87,7 @@ def test_hessian_norm_against_finite_difference_hessian():
 def test_taylor_remainder_bounds_linearization_error(name):
     F = {"euler": EULER, "rk4": RK4}[name]
     if name == "euler":
-        eta_H = arm.arm_hessian_bound(PARAMS, U_MAX, DELTA)  # certified
+        eta_H = arm.arm_hessian_bound(PARAMS, U_MAX, DELTA)  # proven (closed form)
     else:
         eta_H = float(hessian_bound(F, PARAMS, BOX, jax.random.key(2)).value)
     k1, k2, k3 = jax.random.split(FRESH, 3)

@@ -9,6 +9,10 @@ from jaxmpc import cli
 
 def test_help_explains_every_option(capsys):
     parser = cli.build_parser()
+    for command in ("validate", "faults", "mjx"):
+        with pytest.raises(SystemExit):
+            parser.parse_args([command, "--help"])
+        assert "--out" in capsys.readouterr().out, command
     for command in ("demo", "run", "montecarlo"):
         with pytest.raises(SystemExit):
             parser.parse_args([command, "--help"])
@@ -45,7 +49,10 @@ def test_run_tiny_reaching_end_to_end(tmp_path, capsys):
     assert "precision: float64" in out and "delay 3 samples" in out
     report = json.loads(out[out.index("{") : out.rindex("}") + 1])
     assert report["solves"] == 3 and report["input_violation_samples"] == 0
-    assert report["final_position_error"] < 2.9  # it moved towards the goal from 2.83 m away
+    # From 2.83 m away, 0.9 s at |u| <= pi/16 allows at most (l1 + l2 + l3) pi/16 0.9 = 1.35 m
+    # of progress; the smooth MPC makes 0.87 m of it (float64, seed 0). A controller that
+    # stalls or drifts fails this.
+    assert report["final_position_error"] < 2.2
     assert (tmp_path / "reaching-smooth.png").stat().st_size > 10_000
 
 

@@ -10,7 +10,7 @@ import pytest
 from jaxmpc import mpc
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import ideal_mpc, smooth_mpc, time_triggered_mpc
+from jaxmpc.control import ideal_mpc, smooth_mpc, time_triggered_mpc
 from jaxmpc.experiments import metrics
 from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
 from jaxmpc.experiments.paper import closed_loop
@@ -57,16 +57,12 @@ def test_time_triggered_applies_each_plan_m_samples_late(reaching, plant):
     traj = closed_loop(time_triggered_mpc(setup.spec, m), plant)(x0, _zero_w(), setup.params)
     us = np.asarray(traj.us)
     np.testing.assert_array_equal(us[:m], 0.0)  # safe default until the first plan arrives
-    first = mpc.solve_nonlinear_ocp(setup.spec, setup.params, x0, _zero_guess(setup, x0), 0)
+    first = mpc.solve_nonlinear_ocp(
+        setup.spec, setup.params, x0, mpc.cold_guess(setup.spec, setup.params, x0), 0
+    )
     np.testing.assert_allclose(us[m : 2 * m], np.asarray(first.plan.us[:m]), atol=1e-7)
     solved = np.asarray(traj.info.solved)
     np.testing.assert_array_equal(np.nonzero(solved)[0], np.arange(0, STEPS, m))
-
-
-def _zero_guess(setup, x0):
-    from jaxmpc.control.controllers import _zero_guess
-
-    return _zero_guess(setup.spec, setup.params, x0)
 
 
 def test_smooth_first_period_applies_the_offline_plan(reaching, plant):
@@ -76,12 +72,21 @@ def test_smooth_first_period_applies_the_offline_plan(reaching, plant):
     state = controller.init(x0, setup.params)
     u, state2, info = jax.jit(controller.step)(state, x0, setup.params)
     # x = x*(t_0): the feedback term vanishes and u = v_0 of the offline plan.
-    np.testing.assert_allclose(u, state.next.us[0], atol=1e-12)
+    np.testing.assert_allclose(u, state.next.nominal.us[0], atol=1e-12)
     assert bool(info.solved) and int(info.status) == 0
     assert int(state2.t) == 1
 
 
-def test_step_state_keeps_structure_and_dtype(reaching):
+def _same_types(a, b, name):
+    assert jax.tree.structure(a) == jax.tree.structure(b), name
+    for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        assert u.dtype == v.dtype and u.shape == v.shape, name
+        assert getattr(u, "weak_type", False) == getattr(v, "weak_type", False), name
+
+
+def test_step_keeps_state_types_and_the_second_tick_does_not_recompile(reaching):
+    # Every controller carries its plan's QP solution as the next warm start: the state keeps
+    # one tree structure and dtype, so the jitted step is traced once.
     task, setup = reaching
     x0 = jnp.asarray(task.x0)
     for controller in (
@@ -89,38 +94,39 @@ def test_step_state_keeps_structure_and_dtype(reaching):
         time_triggered_mpc(setup.spec, 2),
         smooth_mpc(setup.spec, 2),
     ):
+        traces = []
+
+        def step(state, x, params, controller=controller, traces=traces):
+            traces.append(1)
+            return controller.step(state, x, params)
+
+        jitted = jax.jit(step)
         state = controller.init(x0, setup.params)
-        _, new, _ = jax.jit(controller.step)(state, x0, setup.params)
-        assert jax.tree.structure(state) == jax.tree.structure(new), controller.name
-        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(new), strict=True):
-            assert a.dtype == b.dtype and a.shape == b.shape, controller.name
-            assert getattr(a, "weak_type", False) == getattr(b, "weak_type", False)
-
-
-def test_second_tick_does_not_recompile(reaching):
-    task, setup = reaching
-    controller = smooth_mpc(setup.spec, 2)
-    traces = []
-
-    def step(state, x, params):
-        traces.append(1)
-        return controller.step(state, x, params)
-
-    jitted = jax.jit(step)
-    x0 = jnp.asarray(task.x0)
-    state = controller.init(x0, setup.params)
-    u, state, _ = jitted(state, x0, setup.params)
-    u, state, _ = jitted(state, x0 + 1e-3, setup.params)
-    jax.block_until_ready(u)
-    assert len(traces) == 1
+        _, first, info = jitted(state, x0, setup.params)
+        _same_types(state, first, controller.name)
+        u, second, _ = jitted(first, x0 + 1e-3, setup.params)
+        jax.block_until_ready(u)
+        _same_types(first, second, controller.name)
+        assert len(traces) == 1, controller.name
+        if controller.name == "ideal":
+            # The first tick re-solves init's problem, warm-started from its exact solution:
+            # the polish of that active set is accepted, no interior point iteration.
+            assert int(info.qp_iterations) == 0 and int(info.iterations) <= 2
+            np.testing.assert_allclose(first.plan.us, state.plan.us, atol=1e-7)
+            np.testing.assert_allclose(first.qp.z, first.plan.us.reshape(-1), atol=1e-12)
+        if controller.name.startswith("smooth"):
+            # The carried QP solution is the stored plan's.
+            assert not bool(info.fallback)
+            plan = first.next
+            np.testing.assert_allclose(plan.qp.z, plan.nominal.us.reshape(-1), atol=1e-12)
 
 
 @pytest.mark.slow
-def test_certified_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching, plant):
+def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching, plant):
     task, setup = reaching
     eta_1 = 0.003
     params = setup.params._replace(eta_w=jnp.asarray(eta_1 + setup.mismatch))
-    loop = batched_closed_loop(smooth_mpc(setup.spec, 3, "certified"), plant)
+    loop = batched_closed_loop(smooth_mpc(setup.spec, 3, "robust"), plant)
     ws = disturbance_batch(jax.random.key(1), "bang_bang", eta_1, 8, STEPS)
     traj = loop(jnp.asarray(task.x0), ws, params)
     thetas = np.asarray(traj.xs)[:, :, 2:]

@@ -18,7 +18,7 @@ SCRIPT = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     assert len(jax.devices()) == 4, jax.devices()
     from jaxmpc.arm import tasks
-    from jaxmpc.control.controllers import time_triggered_mpc
+    from jaxmpc.control import time_triggered_mpc
     from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
     from jaxmpc.plants.analytic import analytic_arm_plant
     # The cheapest controller to compile; sharding treats every batched loop the same way.

@@ -9,10 +9,10 @@ import pytest
 from jaxmpc import mpc
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import (
+from jaxmpc.control import (
     StepFault,
-    _safe_input,
     ideal_mpc,
+    safe_input,
     stop_shift,
     time_triggered_mpc,
 )
@@ -105,6 +105,35 @@ def test_each_fault_is_flagged_where_injected_and_batch_members_are_isolated(cam
 
 
 @pytest.mark.slow
+def test_disturbances_just_above_the_bound(campaign):
+    # The detection rule is `innovation = ||x - F(x_prev, u_prev)|| > eta_w`: a disturbance
+    # larger than eta_1 is certain to be seen only when ||w|| > eta_w + ||plant - F|| there
+    # (triangle inequality); between eta_1 and that it may pass unseen. One disturbance per
+    # episode, just above eta_1 (scales 1.001-1.3), after sample 8, no other fault.
+    params, spec = campaign.setup.params, campaign.setup.spec
+    x0s, ws, f = _batch(campaign, 2)
+    f = jax.tree.map(lambda a, c: jnp.broadcast_to(c, a.shape), f, no_faults(STEPS))
+    scales = np.linspace(1.001, 1.3, BATCH)
+    f = f._replace(disturbance_scale=f.disturbance_scale.at[:, 8].set(jnp.asarray(scales)))
+    traj = campaign.loop(x0s, ws, f, params)
+    xs, us = np.asarray(traj.xs), np.asarray(traj.us)
+    flagged = np.asarray(traj.info.disturbance_exceeded)[:, 9]
+    F = jax.vmap(lambda x, u: spec.model(x, u, params.model))
+    exact = jax.vmap(lambda x, u: arm.exact_step(spec.delta)(x, u, params.model))
+    x8, u8 = jnp.asarray(xs[:, 8]), jnp.asarray(us[:, 8])
+    innovation = np.linalg.norm(xs[:, 9] - np.asarray(F(x8, u8)), axis=1)  # recomputed
+    mismatch = np.linalg.norm(np.asarray(exact(x8, u8) - F(x8, u8)), axis=1)
+    eta_w = float(params.eta_w)
+    clear = np.abs(innovation - eta_w) > 1e-12 * eta_w
+    np.testing.assert_array_equal(flagged[clear], (innovation > eta_w)[clear])
+    np.testing.assert_allclose(np.asarray(traj.info.innovation)[:, 9], innovation, rtol=1e-9)
+    certain = scales * campaign.eta_1 > eta_w + mismatch
+    assert certain.any() and np.all(flagged[certain])
+    # Not a detection guarantee for every ||w|| > eta_1: some of these go unseen.
+    assert not flagged.all()
+
+
+@pytest.mark.slow
 def test_nan_model_gives_failure_status_and_safe_inputs(campaign):
     params = campaign.setup.params
     bad = params._replace(model=params.model._replace(lengths=jnp.full(3, jnp.nan)))
@@ -146,14 +175,14 @@ def test_ideal_and_time_triggered_flag_faults():
 
 def test_safe_input_zeroes_nonfinite_and_clips():
     params = mpc.MPCParams(*([None] * 11))._replace(u_lower=-jnp.ones(3), u_upper=jnp.ones(3))
-    u, saturated, nonfinite = _safe_input(jnp.array([jnp.nan, 0.5, 0.0]), params)
+    u, saturated, nonfinite = safe_input(jnp.array([jnp.nan, 0.5, 0.0]), params)
     np.testing.assert_array_equal(u, 0.0)
     assert bool(nonfinite) and not bool(saturated)
-    u, saturated, nonfinite = _safe_input(jnp.array([3.0, -0.5, -7.0]), params)
+    u, saturated, nonfinite = safe_input(jnp.array([3.0, -0.5, -7.0]), params)
     np.testing.assert_array_equal(u, [1.0, -0.5, -1.0])
     assert bool(saturated) and not bool(nonfinite)
     nan_bounds = params._replace(u_lower=jnp.full(3, jnp.nan))
-    u, _, _ = _safe_input(jnp.array([0.2, 0.2, 0.2]), nan_bounds)
+    u, _, _ = safe_input(jnp.array([0.2, 0.2, 0.2]), nan_bounds)
     assert np.all(np.isfinite(np.asarray(u)))
 
 

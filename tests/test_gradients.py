@@ -12,9 +12,8 @@ import pytest
 
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import _zero_guess
 from jaxmpc.gradients import check_gradient, ocp_solution, solve_lqocp
-from jaxmpc.mpc import build_ocp
+from jaxmpc.mpc import build_ocp, cold_guess
 from jaxmpc.solvers.lqr import solve_dare
 
 N = 5
@@ -37,7 +36,7 @@ def _setup(active: bool):
         goal = x0.at[2:].add(jnp.asarray([0.02, -0.03, 0.01]))
         goal = goal.at[:2].set(arm.forward_kinematics(goal[2:], params.model))
         params = params._replace(reference=jnp.broadcast_to(goal, params.reference.shape))
-    guess = _zero_guess(spec, params, x0)
+    guess = cold_guess(spec, params, x0)
     return spec, params, x0, guess
 
 

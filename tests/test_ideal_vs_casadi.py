@@ -13,13 +13,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _refs import require
 
-pytest.importorskip("casadi")
+require("casadi")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.peers.casadi_mpc import CasadiMPC  # noqa: E402
 from jaxmpc.arm import tasks  # noqa: E402
-from jaxmpc.control.controllers import ideal_mpc  # noqa: E402
+from jaxmpc.control import ideal_mpc  # noqa: E402
 from jaxmpc.experiments import metrics  # noqa: E402
 from jaxmpc.experiments.paper import closed_loop  # noqa: E402
 from jaxmpc.linearize import rollout  # noqa: E402
@@ -50,11 +51,11 @@ def test_initial_ocp_matches_ipopt(problem):
 
     peer = CasadiMPC(horizon=spec.horizon, delta=spec.delta)
     window = np.asarray(reference_window(params, 0, spec.horizon + 1))
-    P = np.asarray(spec.terminal(window[-1], params.model, params.Q, params.R).P)
+    P = np.asarray(spec.lqr(window[-1], params.model, params.Q, params.R).P)
     u_plan, stats = peer.solve(task.x0, window, P)
     assert stats["success"], stats["status"]
     # Both start from zero inputs and land in the same local optimum here.
-    assert float(sol.cost) == pytest.approx(stats["objective"], rel=1e-6)
+    assert float(sol.cost) == pytest.approx(stats["objective"], rel=1e-8)  # observed 2.7e-11
     np.testing.assert_allclose(np.asarray(sol.plan.us[0]), u_plan[0], atol=1e-6)
 
 
@@ -75,5 +76,6 @@ def test_ideal_closed_loop_cost_matches_ipopt(problem):
     goal = task.reference[-1, :2]
     assert np.linalg.norm(out["xs"][-1, :2] - goal) < 1e-3
     assert np.linalg.norm(np.asarray(traj.xs)[-1, :2] - goal) < 1e-3
-    # Observed: 32.018681552 (jaxmpc) vs 32.018681553 (IPOPT), relative 6e-11.
-    assert jax_cost == pytest.approx(out["cost"], rel=1e-4)
+    # Observed: 32.018681552 (jaxmpc) vs 32.018681553 (IPOPT), relative 6e-11; both solve to
+    # tight tolerances, so 1e-8 leaves room for rounding, not for a different plan.
+    assert jax_cost == pytest.approx(out["cost"], rel=1e-8)

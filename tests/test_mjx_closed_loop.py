@@ -1,4 +1,4 @@
-"""Smooth MPC (m = 3, certified tube) closing the loop on the MJX paper arm.
+"""Smooth MPC (m = 3, robust tube) closing the loop on the MJX paper arm.
 
 Small on purpose (horizon 10, 20 samples = 2 s): one compile of the single-world loop and one
 of its vmap over two randomized worlds.
@@ -20,7 +20,7 @@ from jaxmpc.simulate import sample_disturbance, simulate
 pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 
 STEPS, HORIZON = 20, 10
-# eta_1 = 2e-3 keeps the certified tube's fixed point settled on this arm (docs/mjx_results.md:
+# eta_1 = 2e-3 keeps the robust tube's fixed point settled on this arm (docs/mjx_results.md:
 # the measured one-step MJX-vs-kinematic innovation is 2e-3 median, 6e-3 max).
 ETA_1 = 2e-3
 

@@ -10,7 +10,16 @@ import pytest
 import scipy.sparse as sp
 
 from jaxmpc.linearize import AffineModel
-from jaxmpc.ocp import LQOCP, Prediction, check_ocp, condense, cost, expand, prediction_matrices
+from jaxmpc.ocp import (
+    LQOCP,
+    Prediction,
+    check_ocp,
+    condense,
+    cost,
+    expand,
+    prediction_matrices,
+    shift_solution,
+)
 from jaxmpc.solvers.qp import QPStatus, solve_qp
 
 N, NX, NU = 6, 3, 2
@@ -285,6 +294,31 @@ def test_qp_solution_gradient_wrt_x0_equals_finite_differences(case):
         H = np.asarray(_CONDENSE(ocp).H)
         dg = jax.jacfwd(lambda x0: condense(ocp._replace(x0=x0)).g)(x0)
         np.testing.assert_allclose(J_fwd, -np.linalg.solve(H, dg), atol=1e-9)
+
+
+def test_shift_solution_moves_whole_stages_of_the_condensed_layout():
+    ocp = _ocp(5, **ACTIVE)
+    rows = (0, 2)
+    qp = _CONDENSE(ocp, rows)
+    B, C = np.asarray(ocp.model.B), np.asarray(qp.C)
+    # The layout shift_solution assumes: row r of C is state row rows[r % 2] of stage r // 2,
+    # which depends on the inputs u_0..u_k only, through B_k on u_k.
+    for r in range(C.shape[0]):
+        k, j = divmod(r, len(rows))
+        np.testing.assert_array_equal(C[r, (k + 1) * NU :], 0.0)
+        np.testing.assert_allclose(C[r, k * NU : (k + 1) * NU], B[k, rows[j]], rtol=1e-14)
+    sol = solve_qp(qp, tol=1e-12)
+    assert int(sol.status) == QPStatus.SOLVED
+    # Some state rows and some inputs are active (the shift moves nonzero multipliers).
+    assert np.sum(np.abs(np.asarray(sol.y)) > 1e-6) >= 2
+    assert np.sum(np.abs(np.asarray(sol.y_box)) > 1e-6) >= 2
+    for steps in (0, 2, N + 3):
+        shifted = jax.jit(shift_solution, static_argnums=2)(sol, steps, N)
+        for name, width in (("z", NU), ("y", len(rows)), ("y_box", NU)):
+            v = np.asarray(getattr(sol, name)).reshape(N, width)
+            expected = np.stack([v[min(k + steps, N - 1)] for k in range(N)]).reshape(-1)
+            np.testing.assert_array_equal(np.asarray(getattr(shifted, name)), expected)
+        assert int(shifted.status) == int(sol.status)
 
 
 def _status_and_solution(ocp, x0):

@@ -192,7 +192,7 @@ def test_gradients_fd(field):
     v = jnp.asarray(rng.normal(size=x0.shape))
     if field == "H":
         v = 0.5 * (v + v.T)
-    h = 1e-6
+    h = 1e-5  # FD noise ~ solution accuracy (1e-11) / h; truncation ~ h^2
     fd = (f(x0 + h * v) - f(x0 - h * v)) / (2 * h)
     _, jvp = jax.jvp(f, (x0,), (v,))
     assert abs(jnp.vdot(grad, v) - fd) <= 1e-5 * max(1.0, abs(fd))
@@ -239,3 +239,17 @@ def test_bad_input():
         solve_qp(qp._replace(g=jnp.ones(qp.g.shape, jnp.int32)))
     with pytest.raises(ValueError, match="warm_start.z"):
         solve_qp(qp, warm_start=QPSolution(*solve_qp(qp))._replace(z=jnp.zeros(2)))
+
+
+def test_status_vocabulary():
+    """QPStatus and OCPStatus are views of the one table in solvers/status.py."""
+    from jaxmpc import OCPStatus
+    from jaxmpc.solvers.status import CODES
+
+    assert [(s.name, int(s)) for s in QPStatus] == [(CODES[k][0], k) for k in range(5)]
+    assert [int(s) for s in OCPStatus] == list(range(8))
+    for s in OCPStatus:
+        assert s.remedy == CODES[int(s)][1]
+        assert (s.remedy == "") == (s == 0)
+        if int(s) >= 5:
+            assert s.name == CODES[int(s)][0]

@@ -13,9 +13,10 @@ from jaxmpc.dynamics import euler
 from jaxmpc.linearize import linearize
 from jaxmpc.solvers.lqr import solve_dare
 from jaxmpc.tube import (
-    certified_tube,
+    robust_tube,
     norm_radius,
     paper_radius,
+    remainder_fixed_point,
     spectral_radius,
     support_tightening,
     terminal_radius,
@@ -43,13 +44,12 @@ def test_paper_radius_closed_form(lam):
 
 @pytest.mark.parametrize("d", [1e-9, 1e-6, 5e-5, 9.9e-5, 1.01e-4, 1e-3])
 def test_paper_radius_continuous_near_one(d):
-    # Either side of the switch to the series (|lam - 1| < 1e-4), against the direct sum.
-    # The second-order series is off by about (m d)^3 / 24 relative: 1e-8 at m = 60, d = 1e-4.
+    # Close to lam = 1 on both sides, against the direct sum 1 + lam + ... + lam^(m-1): the
+    # `expm1(m log1p(d)) / d` form keeps full precision where `(lam^m - 1) / (lam - 1)` cancels.
     m = np.arange(0, 61)
     for lam in (np.float64(1.0 - d), np.float64(1.0 + d)):
         expected = np.array([_geometric(lam, k) for k in m])
-        np.testing.assert_allclose(paper_radius(lam, 1.0, m), expected, rtol=2e-8)
-        np.testing.assert_allclose(paper_radius(lam, 1.0, m[:31]), expected[:31], rtol=2e-9)
+        np.testing.assert_allclose(paper_radius(lam, 1.0, m), expected, rtol=1e-12)
 
 
 def test_paper_radius_python_floats_keep_float64():
@@ -187,22 +187,51 @@ def test_support_tightening_is_the_sup_over_disturbances():
     assert np.all(h <= np.linalg.norm(directions, axis=1) * r[:, None] * (1 + 1e-12))
 
 
-def test_certified_tube_fixed_point():
+def _iterate_fixed_point(eta_w, a, steps=20_000):
+    """`eta <- eta_w + a eta^2` from 0: increases to the smaller root, or past any bound."""
+    eta = 0.0
+    for _ in range(steps):
+        eta = eta_w + a * eta**2
+        if eta > 1e6:
+            return np.inf
+    return eta
+
+
+def test_robust_tube_fixed_point_against_iteration():
     rng = np.random.default_rng(2)
     Acl = jnp.asarray(rng.normal(size=(8, 3, 3)) * 0.4)
-    eta_w, eta_H, K_norm = 0.01, 0.5, 1.5
-    tube = certified_tube(Acl, eta_w, eta_H, K_norm, iterations=30)
-    unit = norm_radius(Acl, 1.0)
-    gain = 0.5 * eta_H * (1 + K_norm**2)
-    # The fixed point of eta = eta_w + gain (eta r)^2, smaller root, in closed form.
-    rm = float(jnp.max(unit))
-    eta_star = (1 - np.sqrt(1 - 4 * gain * rm**2 * eta_w)) / (2 * gain * rm**2)
-    np.testing.assert_allclose(tube.eta, eta_star, rtol=1e-12)
-    np.testing.assert_allclose(tube.radius, eta_star * unit, rtol=1e-12)
-    assert bool(tube_is_consistent(tube, eta_w, eta_H, K_norm))
-    # Too large a remainder: no fixed point, and the check says so.
-    big = certified_tube(Acl, 10.0, eta_H, K_norm)
-    assert not bool(tube_is_consistent(big, 10.0, eta_H, K_norm))
+    eta_H, K_norm = 0.5, 1.5
+    unit = np.asarray(norm_radius(Acl, 1.0))
+    a = 0.5 * eta_H * (1 + K_norm**2) * unit.max() ** 2
+    eta_w_max = 1.0 / (4.0 * a)
+    for eta_w in (1e-6, 0.01, 0.5 * eta_w_max, 0.99 * eta_w_max):
+        tube = robust_tube(Acl, eta_w, eta_H, K_norm)
+        np.testing.assert_allclose(float(tube.eta_w_max), eta_w_max, rtol=1e-12)
+        assert bool(tube.settled)
+        # The iteration from below converges (slowly near the boundary) to the closed form.
+        np.testing.assert_allclose(float(tube.eta), _iterate_fixed_point(eta_w, a), rtol=1e-6)
+        np.testing.assert_allclose(tube.radius, float(tube.eta) * unit, rtol=1e-12)
+        # A fixed point: eta = eta_w + a eta^2, to rounding.
+        np.testing.assert_allclose(float(tube.eta), eta_w + a * float(tube.eta) ** 2, rtol=1e-12)
+        assert bool(tube_is_consistent(tube, eta_w, eta_H, K_norm))
+    # Just above the largest disturbance the tube settles for the iteration diverges: not settled.
+    for eta_w in (1.01 * eta_w_max, 10.0):
+        tube = robust_tube(Acl, eta_w, eta_H, K_norm)
+        assert _iterate_fixed_point(eta_w, a) == np.inf
+        assert not bool(tube.settled) and not bool(tube_is_consistent(tube, eta_w, eta_H, K_norm))
+        assert float(tube.radius[0]) == 0.0 and np.all(np.isinf(np.asarray(tube.radius[1:])))
+    # No curvature: the tube is the norm radius of eta_w, settled for every disturbance.
+    flat = robust_tube(Acl, 3.0, 0.0, K_norm)
+    assert bool(flat.settled) and float(flat.eta_w_max) == np.inf
+    np.testing.assert_allclose(flat.radius, 3.0 * unit, rtol=1e-12)
+
+
+def test_remainder_fixed_point_is_differentiable_where_settled():
+    eta_w, a = 0.01, 5.0
+    grad = jax.grad(lambda w: remainder_fixed_point(w, a)[0])(eta_w)
+    # d eta / d eta_w = 1 / (1 - 2 a eta) from implicit differentiation of eta = eta_w + a eta^2.
+    eta = float(remainder_fixed_point(eta_w, a)[0])
+    np.testing.assert_allclose(float(grad), 1.0 / (1.0 - 2.0 * a * eta), rtol=1e-10)
 
 
 def test_terminal_radius_keeps_inputs_in_box_and_is_tight():

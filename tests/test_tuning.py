@@ -7,7 +7,7 @@ import optax
 import pytest
 
 from jaxmpc.arm import tasks
-from jaxmpc.control.controllers import smooth_mpc
+from jaxmpc.control import smooth_mpc
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.tuning import (
     TunableWeights,
@@ -25,7 +25,8 @@ def problem():
     task = tasks.tracking_task(steps=T, horizon=N, duration=3.0)
     setup = tasks.arm_setup(task.reference, horizon=N, bound_samples=500)
     spec = setup.spec._replace(qp_tol=1e-12, qp_iterations=80)
-    # tube="none": tube.py's norms at zero give NaN tangents (see test_gradients.py).
+    # tube="none" keeps this short; the tube's own derivatives are tested in test_tube.py
+    # and test_gradients.py.
     controller = smooth_mpc(spec, 2, tube="none")
     plant = analytic_arm_plant(spec.delta)
     tuning_task = make_tuning_task(plant, task.x0, setup.params, [0, 1], T, 0.001)

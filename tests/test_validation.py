@@ -1,5 +1,5 @@
 """`jaxmpc.validation.run`: exact linear worst case against brute force, the gradient search
-against random sampling, the certified radius in every experiment, the CLI and the notebook."""
+against random sampling, the robust radius in every experiment, the CLI and the notebook."""
 
 import itertools
 import json
@@ -9,10 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _refs import require
 
+from jaxmpc import validation
 from jaxmpc.tube import norm_radius
 from jaxmpc.validation import deviation as vd
-from jaxmpc.validation import run as validation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,10 +94,10 @@ def test_gradient_search_beats_best_random_samples(setup):
     np.testing.assert_allclose(vd.deviations(setup, grad.disturbances[m])[m], value[m], rtol=1e-9)
 
 
-def test_certified_radius_never_exceeded_paper_radius_fails(setup):
+def test_robust_radius_never_exceeded_paper_radius_fails(setup):
     bounds = vd.tube_bounds(setup)
     assert bool(bounds.settled)
-    cert = np.asarray(bounds.certified)
+    cert = np.asarray(bounds.robust)
     for i, kind in enumerate(validation.KINDS):
         dev = vd.sample_deviations(setup, jax.random.key(10 + i), kind, 2000)
         assert np.all(dev <= cert * (1 + 1e-12)), kind
@@ -117,7 +118,7 @@ def test_linearization_and_hessian_checks(setup):
     assert lin.errors.max() <= lin.taylor
     assert lin.eta_2_paper > lin.eta_2_paper_no_omega > 0
     h = hessian_check(setup, jax.random.key(8), samples=300)
-    assert h.euler.max() <= h.euler_certified
+    assert h.euler.max() <= h.euler_proven
 
 
 def _tiny_sizes():
@@ -138,7 +139,7 @@ def test_verdict_table_and_outputs(tmp_path):
     report = validation.run_validation(_tiny_sizes(), closed_loop=False)
     rows = validation.verdict_table(report)
     by_name = {r["check"]: r for r in rows}
-    assert all(r["holds"] for r in rows if r["check"].endswith("vs certified"))
+    assert all(r["holds"] for r in rows if r["check"].endswith("vs robust tube"))
     assert by_name["gradient search vs best random sequence"]["holds"]
     assert by_name["linearization remainder vs Taylor bound"]["holds"]
     assert not by_name["linear worst case vs paper radius"]["holds"]
@@ -147,13 +148,14 @@ def test_verdict_table_and_outputs(tmp_path):
     assert loaded["verdict"] == json.loads(json.dumps(data["verdict"]))
     assert "FAILS" in (tmp_path / "verdict.md").read_text()
     assert loaded["counterexample"]["deviation"] > loaded["counterexample"]["paper_radius"]
-    assert "certified radius" in validation.plain_summary(report)
+    verdict = validation.verdict_summary(rows)
+    assert verdict["paper_radius_fails_from_m"] == 2 and verdict["tube_holds"]
 
 
 @pytest.mark.slow
 def test_notebook_executes():
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
+    nbformat = require("nbformat")
+    nbclient = require("nbclient")
     nb = nbformat.read(ROOT / "notebooks" / "tube_validation.ipynb", as_version=4)
     client = nbclient.NotebookClient(
         nb, timeout=1200, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
@@ -165,4 +167,13 @@ def test_notebook_executes():
         if cell.cell_type == "code"
         for out in cell.get("outputs", [])
     )
-    assert "certified radius" in text
+    line = next(s for s in text.splitlines() if s.startswith("VERDICT "))
+    verdict = json.loads(line.removeprefix("VERDICT "))
+    # The findings the README states: the paper's radius fails from m = 2, the library's tube
+    # holds in every deviation check, and nothing else fails.
+    assert verdict["paper_radius_fails_from_m"] == 2
+    assert not verdict["paper_radius_holds"]
+    assert verdict["tube_holds"] and verdict["tube_min_margin"] > 0.0
+    assert all(
+        c.endswith(validation.report.PAPER_SUFFIX) or "eta_2" in c for c in verdict["failing"]
+    )

@@ -310,8 +310,8 @@ def main(steps: int = 300):
     import jax.numpy as jnp
 
     from jaxmpc.arm import tasks
-    from jaxmpc.control.controllers import ideal_mpc
-    from jaxmpc.experiments import metrics
+    from jaxmpc.control import ideal_mpc
+    from jaxmpc.experiments import metrics, report
     from jaxmpc.experiments.paper import closed_loop
     from jaxmpc.plants.analytic import analytic_arm_plant
 
@@ -336,7 +336,7 @@ def main(steps: int = 300):
     )
     x0, w = jnp.asarray(task.x0), jnp.zeros((steps, NX))
     loop = closed_loop(ideal_mpc(setup.spec), analytic_arm_plant(setup.spec.delta))
-    timing = metrics.time_call(loop, x0, w, setup.params, repeats=3)
+    timing = report.time_call(loop, x0, w, setup.params, repeats=3)
     traj = loop(x0, w, setup.params)
     print(
         json.dumps(

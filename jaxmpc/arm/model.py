@@ -68,10 +68,20 @@ def paper_weights() -> tuple[np.ndarray, np.ndarray]:
     return 0.1 * np.eye(NX), 0.01 * np.eye(NU)
 
 
+def planar_tip(theta, lengths):
+    """Tip position `(..., 2)` of a planar chain with absolute link angles `theta: (..., n)`
+    and link lengths `lengths: (n,)`: `sum_i l_i (cos th_i, sin th_i)`. NumPy in, NumPy out
+    (float64 checks and reports); JAX arrays and tracers otherwise."""
+    xp = np if isinstance(theta, np.ndarray | float) and isinstance(lengths, np.ndarray) else jnp
+    return xp.stack(
+        [xp.sum(lengths * xp.cos(theta), axis=-1), xp.sum(lengths * xp.sin(theta), axis=-1)],
+        axis=-1,
+    )
+
+
 def forward_kinematics(theta: jax.Array, params: ArmParams) -> jax.Array:
-    """End-effector position `(2,)` of absolute link angles `theta: (3,)`."""
-    l = params.lengths
-    return jnp.stack([jnp.sum(l * jnp.cos(theta)), jnp.sum(l * jnp.sin(theta))])
+    """End-effector position `(..., 2)` of absolute link angles `theta: (..., 3)`."""
+    return planar_tip(theta, params.lengths)
 
 
 def position_jacobian(theta: jax.Array, params: ArmParams) -> jax.Array:
@@ -161,7 +171,7 @@ def feasible_inverse_kinematics(
 
 
 def arm_hessian_bound(params: ArmParams, u_max: float, delta: float) -> float:
-    """A certified `eta_H` for the Euler model `x + delta [J(th); I] u` on `|u_i| <= u_max`.
+    """A proven `eta_H` for the Euler model `x + delta [J(th); I] u` on `|u_i| <= u_max`.
 
     Only `px, py` are nonlinear; their Hessians in `(th_i, w_i)` are block diagonal over links
     with blocks `delta l_i [[s_i w_i, -c_i], [-c_i, 0]]` (px) and `delta l_i [[-c_i w_i, -s_i],

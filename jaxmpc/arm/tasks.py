@@ -14,14 +14,14 @@
 import math
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import _checks as checks
-from ..bounds import Box, hessian_block_bounds, hessian_bound, mismatch_bound
+from ..bounds import Box
 from ..dynamics import euler, rk4
 from ..mpc import MPCParams, MPCSpec
+from ..problem import setup
 from . import model as arm
 
 START_ANGLES = (math.pi - math.atan(2.0), math.pi - math.atan(0.5), math.atan(1.0 / 3.0))
@@ -135,49 +135,42 @@ def arm_setup(
     if reference.ndim != 2 or reference.shape[1] != arm.NX:
         raise ValueError(f"reference must have shape (T, {arm.NX}), got {reference.shape}")
     check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths)
-    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
     limits = arm.paper_limits()
     Q, R = arm.paper_weights()
     model_params = arm.ArmParams(jnp.asarray(lengths, dtype))
     F = (rk4 if nominal == "rk4" else euler)(arm.vector_field, delta)
-    box = Box(*(jnp.asarray(v, dtype) for v in arm.arm_box(limits, model_params)))
-    key = jax.random.key(seed)
-    eta_H = float(hessian_bound(F, model_params, box, key, bound_samples).value)
-    curvature = hessian_block_bounds(F, model_params, box, key, bound_samples).value
-    mismatch = float(
-        mismatch_bound(arm.exact_step(delta), F, model_params, box, key, bound_samples).value
-    )
+    box = Box(*arm.arm_box(limits, model_params))
 
     def terminal(x_ref, mp, Q, R):
         return arm.joint_space_lqr(x_ref[2:], mp, Q, R, delta)
 
-    spec = MPCSpec(
-        model=F,
+    big = 1e6  # the unbounded position rows are not constraint rows (state_rows)
+    problem = setup(
+        F,
+        x_ref=reference,
+        x_lower=np.clip(limits.x_lower, -big, big),
+        x_upper=np.clip(limits.x_upper, -big, big),
+        u_lower=limits.u_lower,
+        u_upper=limits.u_upper,
+        Q=Q,
+        R=R,
         horizon=horizon,
         delta=delta,
-        nx=arm.NX,
-        nu=arm.NU,
+        eta_1=eta_1,
+        model_params=model_params,
+        plant_model=arm.exact_step(delta),
+        box=box,
         state_rows=(2, 3, 4),
-        terminal=terminal,
         nonlinear_rows=(2, 3, 4),
+        terminal=terminal,
+        dtype=dtype,
+        bound_samples=bound_samples,
+        seed=seed,
     )
-    big = 1e6  # the unbounded position rows are not constraint rows (state_rows)
-    as_array = lambda v: jnp.asarray(np.clip(v, -big, big), dtype)  # noqa: E731
-    params = MPCParams(
-        model=model_params,
-        Q=jnp.asarray(Q, dtype),
-        R=jnp.asarray(R, dtype),
-        x_lower=as_array(limits.x_lower),
-        x_upper=as_array(limits.x_upper),
-        u_lower=as_array(limits.u_lower),
-        u_upper=as_array(limits.u_upper),
-        reference=jnp.asarray(reference, dtype),
-        eta_w=jnp.asarray(eta_1 + mismatch, dtype),
-        eta_H=jnp.asarray(eta_H, dtype),
-        curvature=jnp.asarray(curvature, dtype),
-    )
-    return ArmSetup(spec, params, eta_1, mismatch, eta_H)
+    mismatch, eta_H = float(problem.mismatch.value), float(problem.eta_H.value)
+    # The angle rows are exactly affine (`th+ = th + delta u`, in RK4, Euler and the plant).
+    spec = problem.spec._replace(linear_rows=(2, 3, 4))
+    return ArmSetup(spec, problem.params, eta_1, mismatch, eta_H)
 
 
 # Argument checks ----------------------------------------------------------------------
@@ -200,7 +193,7 @@ def check_reference_reachable(reference, lengths, tol: float = 1e-6) -> None:
             f"beyond the arm's reach l1 + l2 + l3 = {reach:.6g}"
         )
     theta = ref[:, 2:5]
-    fk = np.stack([np.cos(theta) @ l, np.sin(theta) @ l], axis=1)
+    fk = arm.planar_tip(theta, l)
     gap = np.linalg.norm(fk - ref[:, :2], axis=1)
     bad = gap > tol * reach
     if np.any(bad):

@@ -1,1 +1,39 @@
-"""experiments."""
+"""The experiments at the edge of the library: the paper's Section V and what we add to it.
+
+* `paper`: the reaching and tracking tasks with the three controllers, timed (`run_task`), and
+  the paper's Table I like for like (`table_one`);
+* `seeds`: the same closed loops over many disturbance seeds, with solve statuses;
+* `montecarlo`: vmapped constraint Monte Carlo of the smooth MPC;
+* `faults`: the fault campaign; `realtime`: delays from this machine's solve times;
+* `mjx`: the MuJoCo/MJX closed loops (imports MuJoCo); `plots`: figures (matplotlib);
+* `metrics`: per-episode metrics; `report`: the one Markdown-table writer and timing helper;
+* `commands`: the bodies of the `jaxmpc` command lines.
+"""
+
+from .metrics import episode_metrics as episode_metrics
+from .montecarlo import batched_closed_loop as batched_closed_loop
+from .montecarlo import constraint_monte_carlo as constraint_monte_carlo
+from .paper import CONTROLLERS as CONTROLLERS
+from .paper import PAPER_DELAYS as PAPER_DELAYS
+from .paper import make_controller as make_controller
+from .paper import run_task as run_task
+from .paper import table_one as table_one
+from .report import markdown_table as markdown_table
+from .report import time_call as time_call
+from .report import time_calls as time_calls
+from .seeds import seed_statistics as seed_statistics
+
+__all__ = [
+    "CONTROLLERS",
+    "PAPER_DELAYS",
+    "batched_closed_loop",
+    "constraint_monte_carlo",
+    "episode_metrics",
+    "make_controller",
+    "markdown_table",
+    "run_task",
+    "seed_statistics",
+    "table_one",
+    "time_call",
+    "time_calls",
+]

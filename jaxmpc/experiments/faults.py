@@ -28,7 +28,7 @@ import numpy as np
 
 from ..arm import model as arm
 from ..arm.tasks import ArmSetup, arm_setup, reaching_task
-from ..control.controllers import Controller, smooth_mpc
+from ..control import Controller, smooth_mpc
 from ..plant import Plant
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import Faults, sample_disturbance, simulate
@@ -97,7 +97,7 @@ def make_campaign(
     horizon: int = 10,
     delay: int = 3,
     eta_1: float = 0.001,
-    tube: str = "certified",
+    tube: str = "robust",
     bound_samples: int = 2000,
 ) -> Campaign:
     """Build (once) the smooth-MPC reaching problem and its batched, jitted faulty loop."""
@@ -246,31 +246,3 @@ def fault_campaign(
     total["steps_per_episode"] = campaign.steps
     total["delay"] = campaign.controller.delay
     return total
-
-
-if __name__ == "__main__":
-    import argparse
-    import json
-
-    parser = argparse.ArgumentParser(description="Closed-loop fault campaign (smooth MPC, arm)")
-    parser.add_argument("--episodes", type=int, default=10_000)
-    parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--horizon", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch", type=int, default=250)
-    parser.add_argument("--out", default=None, help="also write the JSON counts here")
-    args = parser.parse_args()
-    jax.config.update("jax_enable_x64", True)
-    counts = fault_campaign(
-        args.episodes,
-        args.steps,
-        args.horizon,
-        args.seed,
-        args.batch,
-        progress=lambda n, t: print(f"{n} episodes, {t['nonfinite_inputs']} nan", flush=True),
-    )
-    text = json.dumps({"args": vars(args), "counts": counts}, indent=1)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as handle:
-            handle.write(text + "\n")

@@ -1,22 +1,72 @@
 """Closed-loop metrics of an episode and the solve-time model (delay in samples).
 
 All metrics are computed in numpy from a `simulate.Trajectory` and the task's reference.
+`plant_metrics` serves any plant (cost, constraint violation, tracking error against the
+state reference on chosen rows, solve statuses); `episode_metrics` is the arm's table row (end
+effector distances on rows 0, 1).
 """
 
 import math
-import time
 
-import jax
 import numpy as np
 
 from ..simulate import Trajectory
 
 
-def stage_costs(traj: Trajectory, reference, Q, R) -> np.ndarray:
-    """`(T,)` stage costs `||x_t - xr_t||_Q^2 + ||u_t||_R^2` along the episode."""
+def _rows_of(reference, count: int) -> np.ndarray:
+    """The first `count` rows of a `(T_ref, n)` reference, held at its last row beyond."""
+    reference = np.atleast_2d(np.asarray(reference))
+    return reference[np.minimum(np.arange(count), reference.shape[0] - 1)]
+
+
+def stage_costs(traj: Trajectory, reference, Q, R, u_reference=None) -> np.ndarray:
+    """`(T,)` stage costs `||x_t - xr_t||_Q^2 + ||u_t - ur_t||_R^2` along the episode
+    (`u_reference: (nu,)` or `(T_ref, nu)`, default zero; references held at their last row)."""
     xs, us = np.asarray(traj.xs[:-1]), np.asarray(traj.us)
-    dx = xs - np.asarray(reference)[: xs.shape[0]]
-    return np.einsum("ti,ij,tj->t", dx, Q, dx) + np.einsum("ti,ij,tj->t", us, R, us)
+    dx = xs - _rows_of(reference, xs.shape[0])
+    du = us if u_reference is None else us - _rows_of(u_reference, us.shape[0])
+    return np.einsum("ti,ij,tj->t", dx, Q, dx) + np.einsum("ti,ij,tj->t", du, R, du)
+
+
+def tracking_errors(traj: Trajectory, reference, rows=None) -> np.ndarray:
+    """`(T + 1,)` norms of `x_t - xr_t` on `rows` (default all) of the state."""
+    xs = np.asarray(traj.xs)
+    rows = slice(None) if rows is None else list(rows)
+    gap = xs - _rows_of(reference, xs.shape[0])
+    return np.linalg.norm(gap[:, rows], axis=1)
+
+
+def plant_metrics(traj: Trajectory, params, delta: float, rows=None, tolerance=0.05) -> dict:
+    """Metrics of one episode of any plant (`params` an `mpc.MPCParams`; the references are
+    `params.reference` and, where it has one, `params.u_ref`). `rows`: the state rows the
+    tracking error measures (default all). Constraint violations are over every state row
+    with a finite bound and every input."""
+    Q, R = np.asarray(params.Q), np.asarray(params.R)
+    u_ref = getattr(params, "u_ref", None)
+    errors = tracking_errors(traj, params.reference, rows)
+    lo, hi = np.asarray(params.x_lower), np.asarray(params.x_upper)
+    bounded = np.isfinite(lo) | np.isfinite(hi)
+    x_viol = constraint_violation(np.asarray(traj.xs)[:, bounded], lo[bounded], hi[bounded])
+    u_viol = constraint_violation(traj.us, params.u_lower, params.u_upper)
+    info = traj.info
+    solved = np.asarray(info.solved)
+    status = np.asarray(info.status)
+    codes, counts = np.unique(status[solved], return_counts=True)
+    return {
+        "accumulated_cost": float(np.sum(stage_costs(traj, params.reference, Q, R, u_ref))),
+        "final_error": float(errors[-1]),
+        "final_state": np.asarray(traj.xs[-1], np.float64).tolist(),
+        "tracking_rmse": float(np.sqrt(np.mean(errors**2))),
+        "max_state_violation": float(np.max(x_viol)),
+        "max_input_violation": float(np.max(u_viol)),
+        "state_violation_samples": int(np.sum(x_viol > 1e-9)),
+        "settling_time_s": settling_time(errors, delta, tolerance),
+        "solves": int(np.sum(solved)),
+        "statuses": {int(c): int(n) for c, n in zip(codes, counts, strict=True)},
+        "fallbacks": int(np.sum(np.asarray(info.fallback) & solved)),
+        "nonfinite_inputs": int(np.sum(np.asarray(info.nonfinite))),
+        "disturbance_exceeded_samples": int(np.sum(np.asarray(info.disturbance_exceeded))),
+    }
 
 
 def position_errors(traj: Trajectory, reference) -> np.ndarray:
@@ -67,26 +117,6 @@ def episode_metrics(traj: Trajectory, reference, params, delta: float) -> dict:
         "nonzero_status_solves": int(
             np.sum((np.asarray(info.status) != 0) & np.asarray(info.solved))
         ),
-    }
-
-
-def time_call(fn, *args, repeats: int = 20) -> dict:
-    """Compile time and run times (s) of a jitted `fn(*args)`: first call, then `repeats`."""
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - start
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - start)
-    runs = np.asarray(runs)
-    return {
-        "compile_s": compile_s,
-        "median_s": float(np.median(runs)),
-        "min_s": float(np.min(runs)),
-        "max_s": float(np.max(runs)),
-        "repeats": repeats,
     }
 
 

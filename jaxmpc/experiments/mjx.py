@@ -22,6 +22,9 @@ The MPC problem (weights, angle and speed bounds, horizon) is the paper's on bot
 """
 
 import functools
+import json
+import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -30,12 +33,14 @@ import numpy as np
 from ..arm import model as kin
 from ..arm.tasks import Task, arm_setup, reaching_task, tracking_task
 from ..simulate import sample_disturbance, simulate
-from .metrics import episode_metrics, time_call
+from .metrics import episode_metrics
 from .paper import CONTROLLERS, PAPER_DELAYS, Run, make_controller
+from .report import time_call
 
 ARMS = ("paper", "ur5")
 # The paper's additive disturbance bound; applied to the plant's angles (MJX ignores w[:2]).
 DISTURBANCE_ETA = 0.001
+DEFAULT_ETAS = (1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3)
 # eta_1 = MISMATCH_MARGIN * (largest one-step angle innovation of the calibration run); the
 # margin covers the other controllers' runs (their inputs, hence the servo lag, differ).
 MISMATCH_MARGIN = 1.2
@@ -85,9 +90,9 @@ def mjx_task(task_name: str, arm: str = "paper", steps: int = 300, horizon: int 
 
 def fk_inconsistency(xs, lengths) -> float:
     """Largest `|p - sum l (cos th, sin th)|` over the measured states `xs: (T, 5)`."""
-    xs = np.asarray(xs)
-    lengths = np.asarray(lengths)
-    fk = np.stack([np.cos(xs[:, 2:]) @ lengths, np.sin(xs[:, 2:]) @ lengths], axis=1)
+    xs = np.asarray(xs, dtype=float)
+    lengths = np.asarray(lengths, dtype=float)
+    fk = kin.planar_tip(xs[:, 2:], lengths)
     return float(np.max(np.abs(xs[:, :2] - fk)))
 
 
@@ -147,7 +152,7 @@ def run_mjx_task(
     eta_1: float | None = None,
     seed: int = 0,
     delays: dict | None = None,
-    tube: str = "certified",
+    tube: str = "robust",
     horizon: int = kin.PAPER_HORIZON,
     disturbance_eta: float = DISTURBANCE_ETA,
     plant_params=None,
@@ -299,42 +304,25 @@ def mjx_task_figure(runs, task: Task, setup, path, extra=()) -> str:
     return str(path)
 
 
-def main(argv=None) -> None:
-    """`python -m jaxmpc.experiments.mjx [--out DIR] [--steps S] [--arms paper ur5]`: both
-    tasks x three controllers per arm, the eta_1 scan, figures, JSON and markdown."""
-    import argparse
-    import json
-    import os
-    import time
-    from pathlib import Path
-
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--out", default="benchmarks/results")
-    parser.add_argument("--steps", type=int, default=300)
-    parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
-    parser.add_argument("--tasks", nargs="+", default=["reaching", "tracking"])
-    etas = [1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3]
-    parser.add_argument("--etas", type=float, nargs="+", default=etas)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    jax.config.update("jax_enable_x64", True)
-    if os.environ.get("JAXMPC_COMPILE_CACHE"):
-        jax.config.update("jax_compilation_cache_dir", os.environ["JAXMPC_COMPILE_CACHE"])
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    out = Path(args.out)
+def run_mjx_experiments(
+    out, steps=300, arms=ARMS, tasks=("reaching", "tracking"), etas=DEFAULT_ETAS, seed=0
+) -> dict:
+    """Both tasks x three controllers per arm, the eta_1 scan, figures, JSON and Markdown
+    written to the folder `out` (`jaxmpc mjx`); float64 (`jax_enable_x64` must be on)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"steps": args.steps, "seed": args.seed, "results": []}
-    for arm in args.arms:
+    report = {"steps": steps, "seed": seed, "results": []}
+    for arm in arms:
         loops = {}
-        for task_name in args.tasks:
+        for task_name in tasks:
             start = time.perf_counter()
             runs, task, setup, calib = run_mjx_task(
-                task_name, arm, steps=args.steps, seed=args.seed, loops=loops, progress=print
+                task_name, arm, steps=steps, seed=seed, loops=loops, progress=print
             )
-            etas = [*args.etas, calib["eta_1"], calib["mismatch"]["max"]]
-            scan = eta_scan(setup, task, arm, etas, loops, args.seed)
+            etas = [*list(etas), calib["eta_1"], calib["mismatch"]["max"]]
+            scan = eta_scan(setup, task, arm, etas, loops, seed)
             smooth_default, *_ = run_mjx_task(
-                task_name, arm, ("smooth",), args.steps, DISTURBANCE_ETA, args.seed, loops=loops
+                task_name, arm, ("smooth",), steps, DISTURBANCE_ETA, seed, loops=loops
             )[0]
             extra = [(f"smooth (m=3), eta_1={DISTURBANCE_ETA:g}", smooth_default)]
             fig = mjx_task_figure(runs, task, setup, out / f"mjx_{arm}_{task_name}.png", extra)
@@ -357,6 +345,7 @@ def main(argv=None) -> None:
             print(json.dumps(entry, indent=1, default=float), flush=True)
             (out / "mjx_results.json").write_text(json.dumps(report, indent=1, default=float))
     (out / "mjx_results.md").write_text(results_markdown(report))
+    return report
 
 
 def results_markdown(report: dict) -> str:
@@ -387,7 +376,3 @@ def results_markdown(report: dict) -> str:
             )
         lines.append("")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    main()

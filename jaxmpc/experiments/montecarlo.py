@@ -12,7 +12,7 @@ import numpy as np
 
 from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
-from ..control.controllers import smooth_mpc
+from ..control import smooth_mpc
 from ..distributed import sample_mesh, shard_batched
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import sample_disturbance, simulate
@@ -50,12 +50,17 @@ def constraint_monte_carlo(
     delay: int = 3,
     chunk: int = 250,
     devices=None,
+    qp_method: str = "ipm",
+    qp_iterations: int | None = None,
 ) -> dict:
     """Fraction of smooth-MPC episodes with any joint-angle or input violation.
 
     Inputs are counted before the actuator clip (`info.saturated`), so a violation there is a
-    real one. Runs in chunks of `chunk` episodes to bound memory; `devices` shards each
-    chunk over several devices (`chunk` must then be a multiple of their number).
+    real one. `qp_method` picks the QP method of every OCP 2 (`MPCSpec.qp_method`: "ipm", or
+    "admm" for large batches on a GPU) and `qp_iterations` its iteration limit (default: the
+    spec's for "ipm", 400 for "admm"). Runs in chunks of `chunk` episodes to bound memory;
+    `devices` shards each chunk over several devices (`chunk` must then be a multiple of
+    their number).
     """
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"samples must be a positive int, got {samples!r}")
@@ -68,7 +73,12 @@ def constraint_monte_carlo(
             )
     task = make_task(task_name, steps)
     setup = arm_setup(task.reference, eta_1=eta_1)
-    controller = smooth_mpc(setup.spec, delay, tube)
+    if qp_method not in ("ipm", "admm"):
+        raise ValueError(f"qp_method: expected 'ipm' or 'admm', got {qp_method!r}")
+    spec = setup.spec._replace(qp_method=qp_method)
+    if qp_iterations is not None or qp_method == "admm":
+        spec = spec._replace(qp_iterations=400 if qp_iterations is None else int(qp_iterations))
+    controller = smooth_mpc(spec, delay, tube)
     loop = batched_closed_loop(controller, analytic_arm_plant(setup.spec.delta), devices)
     lower, upper = np.asarray(setup.params.x_lower)[2:], np.asarray(setup.params.x_upper)[2:]
     x0 = jnp.asarray(task.x0)
@@ -102,6 +112,8 @@ def constraint_monte_carlo(
         "max_state_violation": worst,
         "episodes_with_input_clipped": input_bad,
         "episodes_with_fallback": fallback,
-        "episodes_tube_exceeded": tube_exceeded if tube == "certified" else None,
+        "episodes_tube_exceeded": tube_exceeded if tube in ("robust", "certified") else None,
+        "qp_method": qp_method,
+        "qp_iterations": spec.qp_iterations,
         "seconds": seconds,
     }

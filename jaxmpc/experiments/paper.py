@@ -13,11 +13,12 @@ import jax.numpy as jnp
 
 from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
-from ..control.controllers import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
+from ..control import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
 from ..mpc import MPCSpec
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import Trajectory, sample_disturbance, simulate
-from .metrics import episode_metrics, time_call
+from .metrics import episode_metrics
+from .report import time_call
 
 CONTROLLERS = ("ideal", "time-triggered", "smooth")
 # The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.
@@ -37,7 +38,7 @@ class Run(NamedTuple):
     timing: dict
 
 
-def make_controller(name: str, spec: MPCSpec, delay: int | None = None, tube="certified"):
+def make_controller(name: str, spec: MPCSpec, delay: int | None = None, tube="robust"):
     """A controller by name; `delay` defaults to the paper's (`PAPER_DELAYS`)."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
@@ -60,7 +61,7 @@ def run_task(
     task_name: str,
     controllers=CONTROLLERS,
     delays: dict | None = None,
-    tube: str = "certified",
+    tube: str = "robust",
     steps: int = 300,
     seed: int = 0,
     eta_1: float = 0.001,
@@ -104,19 +105,29 @@ def run_task(
     return runs, task, setup
 
 
-def table_one(runs: list[Run]) -> list[dict]:
-    """The paper's Table I next to ours: single and whole solution times."""
+def table_one(runs: list[Run], single_s: dict | None = None) -> list[dict]:
+    """The paper's Table I next to ours, like for like.
+
+    The paper's "single solution" is one OCP solve and its "whole solution" is 300 of them
+    (840 = 300 x 2.8 s). Ours: `single_s[name]`, the median wall time of one online solve
+    timed alone (`realtime.solve_seconds`), and 300 times it, beside the measured closed loop
+    (all of its solves and the simulation, with its solve count) and the loop's ahead-of-time
+    compile time."""
     rows = []
     for run in runs:
         paper = PAPER_TABLE_I[run.controller]
+        single = None if single_s is None else single_s.get(run.controller)
         rows.append(
             {
                 "controller": run.controller,
                 "paper_single_s": paper["single_s"],
-                "paper_whole_s": paper["whole_s"],
-                "ours_single_s": run.timing["per_solve_s"],
-                "ours_whole_s": run.timing["whole_run_s"],
-                "ours_compile_s": run.timing["compile_s"],
+                "paper_300x_single_s": paper["whole_s"],
+                "ours_single_s": single,
+                "ours_300x_single_s": None if single is None else 300.0 * single,
+                "ours_loop_s": run.timing["whole_run_s"],
+                "ours_loop_solves": run.metrics["solves"],
+                "ours_loop_per_solve_s": run.timing["per_solve_s"],
+                "ours_loop_compile_s": run.timing["compile_s"],
             }
         )
     return rows

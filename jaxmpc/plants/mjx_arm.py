@@ -23,6 +23,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from ..arm.model import planar_tip
+
 ASSETS = Path(__file__).parent / "assets"
 PAPER_ARM_XML = ASSETS / "paper_arm.xml"
 UR5_XML = ASSETS / "ur5_planar.xml"
@@ -148,6 +150,39 @@ def load_arm(
     if not path.is_file():
         raise FileNotFoundError(f"no MJCF file at {str(path)!r}")
     m = mujoco.MjModel.from_xml_path(str(path))
+    jids, site_id, payload_id, payload_body = _resolve_names(m, path, joints, site, payload_body)
+    joints = tuple(joints)
+    servos = [_check_velocity_servo(m, j, n) for j, n in zip(jids, joints, strict=True)]
+    acts, gear = [s[0] for s in servos], [s[1] for s in servos]
+    substeps = _set_substeps(m, delta, substeps)
+    geo = _planar_geometry(m, jids, joints, site, site_id)
+    n = len(joints)
+    arm = MjxArm(
+        mj_model=m,
+        joints=joints,
+        site=site,
+        payload_body=payload_body,
+        qadr=np.array([m.jnt_qposadr[j] for j in jids]),
+        dofadr=np.array([m.jnt_dofadr[j] for j in jids]),
+        actuators=np.array(acts),
+        gear=np.array(gear),
+        sign=geo["sign"],
+        offsets=geo["offsets"],
+        lengths=geo["lengths"],
+        origin=geo["origin"],
+        E=geo["E"],
+        T=geo["T"],
+        site_id=site_id,
+        payload_id=payload_id,
+        delta=float(delta),
+        substeps=int(substeps),
+    )
+    _check_planar(arm, np.random.default_rng(0).uniform(-np.pi, np.pi, (4, n)))
+    return arm
+
+
+def _resolve_names(m, path, joints, site, payload_body):
+    """Joint, site and payload-body ids of `m`; raises naming what exists."""
     joints = tuple(joints)
     if not joints:
         raise ValueError("joints must name at least one hinge joint")
@@ -175,9 +210,11 @@ def load_arm(
             bodies = _names(m, mujoco.mjtObj.mjOBJ_BODY, m.nbody)
             raise ValueError(f"unknown body {payload_body!r}; bodies in {path.name}: {bodies}")
 
-    servos = [_check_velocity_servo(m, j, n) for j, n in zip(jids, joints, strict=True)]
-    acts, gear = [s[0] for s in servos], [s[1] for s in servos]
+    return jids, site_id, payload_id, payload_body
 
+
+def _set_substeps(m, delta, substeps) -> int:
+    """Physics steps per sample; sets `m.opt.timestep = delta / substeps`."""
     if substeps is None:
         ratio = delta / m.opt.timestep
         substeps = round(ratio)
@@ -190,7 +227,11 @@ def load_arm(
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     m.opt.timestep = delta / substeps
 
-    # Geometry at qpos0: common axis, plane, anchors.
+    return substeps
+
+
+def _planar_geometry(m, jids, joints, site, site_id) -> dict:
+    """The chain's plane, link lengths, joint signs and offsets at `qpos0`."""
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
     axes = d.xaxis[jids]
@@ -220,35 +261,13 @@ def load_arm(
     # th_i = th_{i-1} + s_i q_i + o_i at qpos0; wrap offsets to (-pi, pi].
     offsets = th0 - np.concatenate([[0.0], th0[:-1]]) - sign * q0
     offsets = np.pi - np.mod(np.pi - offsets, 2 * np.pi)
-    n = len(joints)
     T = np.diag(sign) - np.diag(sign[1:], -1)
-    arm = MjxArm(
-        mj_model=m,
-        joints=joints,
-        site=site,
-        payload_body=payload_body,
-        qadr=np.array([m.jnt_qposadr[j] for j in jids]),
-        dofadr=np.array([m.jnt_dofadr[j] for j in jids]),
-        actuators=np.array(acts),
-        gear=np.array(gear),
-        sign=sign,
-        offsets=offsets,
-        lengths=lengths,
-        origin=points[0].copy(),
-        E=E,
-        T=T,
-        site_id=site_id,
-        payload_id=payload_id,
-        delta=float(delta),
-        substeps=int(substeps),
-    )
-    _check_planar(arm, np.random.default_rng(0).uniform(-np.pi, np.pi, (4, n)))
-    return arm
+    return dict(sign=sign, offsets=offsets, lengths=lengths, origin=points[0].copy(), E=E, T=T)
 
 
 def forward_kinematics(lengths, th):
     """Planar tip position (2,) of links `lengths` (n,) at absolute angles th (n,)."""
-    return np.array([lengths @ np.cos(th), lengths @ np.sin(th)])
+    return planar_tip(np.asarray(th, dtype=float), np.asarray(lengths, dtype=float))
 
 
 def _check_planar(arm: MjxArm, ths: np.ndarray) -> None:

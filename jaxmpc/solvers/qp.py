@@ -20,6 +20,11 @@ bound active), so the KKT conditions read
     y_i \ge 0 \text{ if } (Az)_i = hi_i,\quad y_i \le 0 \text{ if } (Az)_i = lo_i,\quad
     y_i = 0 \text{ otherwise}.
 
+Preprocessing. Bounds of magnitude ``>= 1e20`` mean none (they become infinite); the problem
+is then equilibrated (Ruiz scaling of the rows of ``C`` and of the variables, and a cost scale:
+:mod:`._scaling`); the loop runs on the scaled problem, and ``z, y, y_box`` and the reported
+residuals are mapped back to the original units. ``tol`` applies to the scaled problem.
+
 Algorithm. An infeasible-start primal-dual interior point method with Mehrotra's
 predictor-corrector.  Each finite side of each row gets a slack ``s >= 0`` and a multiplier
 ``lam >= 0`` (infinite sides are masked out).  Eliminating slacks and multipliers from the Newton
@@ -30,9 +35,15 @@ system leaves the reduced normal equations
     (H + C^\top D_C C + D_{box} + \rho I)\,\Delta z = r,\qquad
     D = \mathrm{lam_{lo}}/s_{lo} + \mathrm{lam_{hi}}/s_{hi},
 
-one ``n x n`` Cholesky per iteration, reused by the predictor and the corrector solve.  The
-loop is a ``lax.while_loop`` with a static ``max_iter``, so a vmapped batch runs until its
-slowest member stops; finished members are frozen.
+one ``n x n`` Cholesky per iteration, reused by the predictor and the corrector solve.  A
+static regularization ``rho`` keeps this matrix ``M`` positive definite in exact arithmetic;
+where roundoff still breaks the factorization (``D`` spans too many orders of magnitude, as
+at a degenerate optimum), that iteration is redone with ``D`` capped at ``1e8`` and ``M``
+shifted by ``1e-12`` times a bound on ``max diag M`` (``1e4`` and ``1e-5`` in float32), so every
+step comes from a defined factorization; only a second breakdown is a NUMERICAL_ERROR, never
+seen on finite data (``tests/test_qp_hard.py``).  The loop is a ``lax.while_loop`` with a
+static ``max_iter``, so a vmapped batch runs until its slowest member stops; finished members
+are frozen.
 
 Termination (relative, ``tol`` floored at ``100 eps`` of the dtype):
 
@@ -42,7 +53,8 @@ Termination (relative, ``tol`` floored at ``100 eps`` of the dtype):
   diverging IPM multipliers);
 * DUAL_INFEASIBLE: the step ``dz`` is an unbounded ray (``H dz ~ 0``, ``g'dz < 0``, ``A dz`` in
   the recession cone of the bounds);
-* NUMERICAL_ERROR: NaN/inf in ``H, g, C``, NaN in a bound, or a non-finite iterate;
+* NUMERICAL_ERROR: NaN/inf in ``H, g, C``, NaN in a bound, or a non-finite iterate (on the
+  hard instances of ``tests/test_qp_hard.py``, finite data never gave it);
 * MAX_ITER otherwise.  ``z`` is the last iterate and is meaningful only when SOLVED.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
@@ -55,7 +67,6 @@ tangent/cotangent (``jnp.linalg.solve`` reuses it in the transpose).  At weakly 
 
 from __future__ import annotations
 
-import enum
 from typing import NamedTuple
 
 import jax
@@ -63,7 +74,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import _ipm
+from . import _ipm, _scaling
+from .status import QPStatus
 
 __all__ = ["QP", "QPSolution", "QPStatus", "solve_qp"]
 
@@ -90,16 +102,6 @@ class QP(NamedTuple):
     u: Array
     lb: Array
     ub: Array
-
-
-class QPStatus(enum.IntEnum):
-    """Outcome of :func:`solve_qp` (stored as an int32 scalar in :class:`QPSolution`)."""
-
-    SOLVED = 0
-    MAX_ITER = 1
-    PRIMAL_INFEASIBLE = 2
-    DUAL_INFEASIBLE = 3
-    NUMERICAL_ERROR = 4
 
 
 class QPSolution(NamedTuple):
@@ -213,43 +215,68 @@ def solve_qp(
     warm_start: QPSolution | None = None,
     max_iter: int = 50,
     tol: float = 1e-9,
+    method: str = "ipm",
 ) -> QPSolution:
     """Solve one convex QP with a primal-dual interior point method.
 
     Args:
       qp: the problem; see :class:`QP` for shapes.  Arrays of one floating dtype (mixed
-        dtypes are promoted); float32 and float64 both work.
+        dtypes are promoted); float32 and float64 both work. In float32 a well-conditioned
+        problem (the OCP's) solves to ~1e-5; an ill-conditioned one (the hard instances:
+        scaled, degenerate, LPs) often ends at MAX_ITER, but a definite status (SOLVED,
+        infeasible) was never wrong there (``tests/test_qp_hard.py``).
       warm_start: a previous :class:`QPSolution` of a problem with the same shapes; its
         ``z, y, y_box`` seed the iterate (slacks and multipliers pushed 1e-2 into the interior).
       max_iter: static iteration limit.
       tol: static relative tolerance on primal/dual residuals and the duality gap; floored at
         ``100 * eps`` of the dtype (about 1.2e-5 in float32).
 
+      method: static; ``"ipm"`` (default, this interior point method) or ``"admm"``
+        (:mod:`jaxmpc.solvers.admm`: matrix-vector iterations, for large ``vmap`` batches on a
+        GPU; ``max_iter`` then counts ADMM iterations, a few hundred to thousands).
+
     Returns:
       A :class:`QPSolution`; ``z, y, y_box`` are differentiable (implicit differentiation) with
       respect to every array of ``qp``.
     """
+    if method not in ("ipm", "admm"):
+        raise ValueError(f"method: expected 'ipm' or 'admm', got {method!r}")
     qp = _validate(qp, warm_start, max_iter, tol)
+    if method == "admm":
+        from . import admm
+
+        return admm.solve_qp_admm(qp, warm_start, max_iter, tol)
+    qp = _scaling.drop_huge_bounds(qp)
     m = qp.C.shape[0]
     dtype = qp.g.dtype
-    data = jax.tree.map(lax.stop_gradient, qp)
+    data, sc = _scaling.equilibrate(jax.tree.map(lax.stop_gradient, qp))
     warm = None
     if warm_start is not None:
-        z0 = jnp.asarray(warm_start.z, dtype)
-        y0 = jnp.concatenate(
-            [jnp.asarray(warm_start.y, dtype), jnp.asarray(warm_start.y_box, dtype)]
-        )
-        warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in (z0, y0))
+        w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
+        w = [lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w]
+        z0, y0, yb0 = _scaling.scale_warm(sc, *w)
+        warm = (z0, jnp.concatenate([y0, yb0]))
     st = _ipm.solve(_ipm.setup(data), warm, max_iter, tol)
-    status = jnp.where(st.iv[2] == _ipm.RUNNING, QPStatus.MAX_ITER, st.iv[2])
-    y = st.rv[3] - st.rv[2] + st.rv[4]
-    z, y = _attach_derivatives(qp, st.zv[0], lax.stop_gradient(y), st.rv[6], st.rv[7])
+    status = jnp.where(st.status == _ipm.RUNNING, QPStatus.MAX_ITER, st.status)
+    z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
+    y = jnp.concatenate([y_row, y_box])
+    p_res, d_res = _residuals(qp, z, y_row, y_box)
+    z, y = _attach_derivatives(qp, z, lax.stop_gradient(y), st.act[0], st.act[1])
     return QPSolution(
         z=z,
         y=y[:m],
         y_box=y[m:],
         status=status.astype(jnp.int32),
-        iterations=st.iv[0],
-        primal_residual=st.fv[0],
-        dual_residual=st.fv[1],
+        iterations=st.iterations,
+        primal_residual=p_res,
+        dual_residual=d_res,
     )
+
+
+def _residuals(qp: QP, z, y, y_box):
+    """Inf-norm primal violation and dual residual of ``(z, y, y_box)`` in the given units."""
+    qp, z, y, y_box = jax.tree.map(lax.stop_gradient, (qp, z, y, y_box))
+    Cz = qp.C @ z
+    viol = jnp.concatenate([qp.l - Cz, Cz - qp.u, qp.lb - z, z - qp.ub])
+    r_d = 0.5 * (qp.H + qp.H.T) @ z + qp.g + qp.C.T @ y + y_box
+    return jnp.max(viol, initial=0.0), jnp.max(jnp.abs(r_d))

@@ -1,7 +1,7 @@
-"""`python -m jaxmpc.validation`: the tube validation's command line."""
+"""`python -m jaxmpc.validation ARGS` is `jaxmpc validate ARGS` (see `jaxmpc.cli`)."""
 
 import sys
 
-from .run import main
+from ..cli import main
 
-sys.exit(main())
+sys.exit(main(["validate", *sys.argv[1:]]))

@@ -40,7 +40,7 @@ from ..dynamics import rk4
 from ..linearize import linearize_trajectory, rollout
 from ..simulate import sample_disturbance
 from ..tube import (
-    certified_tube,
+    robust_tube,
     closed_loop_curvature,
     norm_radius,
     paper_radius,
@@ -186,25 +186,25 @@ def sample_deviations(
 
 class TubeBounds(NamedTuple):
     """Radii `(L + 1,)`: `paper` (eta = eta_1 + mismatch, lam of A), `linear` (norm radius,
-    no remainder) and `certified` (norm radius with the remainder closed); `eta` the per-step
-    bound of the certified tube and `settled` whether its fixed point holds."""
+    no remainder) and `robust` (norm radius with the remainder closed); `eta` the per-step
+    bound of the robust tube and `settled` whether its fixed point holds."""
 
     paper: jax.Array
     linear: jax.Array
-    certified: jax.Array
+    robust: jax.Array
     eta: jax.Array
     settled: jax.Array
 
 
 def tube_bounds(setup: DeviationSetup, extra_eta=0.0) -> TubeBounds:
-    """The paper's and the certified radii for the open-loop deviation (`K = 0`).
+    """The paper's and the robust radii for the open-loop deviation (`K = 0`).
 
-    `extra_eta` is added to the paper's eta (e.g. its eta_2); the certified tube uses
+    `extra_eta` is added to the paper's eta (e.g. its eta_2); the robust tube uses
     `eta_w = eta_1 + mismatch` and closes the Taylor remainder `1/2 curvature r^2`."""
     L = setup.us.shape[0]
     eta_w = setup.eta_1 + setup.mismatch
     paper = paper_radius(setup.lam, eta_w + extra_eta, jnp.arange(L + 1))
-    tube = certified_tube(setup.A, eta_w, setup.eta_H, 0.0, None, curvature=setup.curvature)
+    tube = robust_tube(setup.A, eta_w, setup.eta_H, 0.0, None, curvature=setup.curvature)
     settled = tube_is_consistent(tube, eta_w, setup.eta_H, 0.0, curvature=setup.curvature)
     return TubeBounds(paper, norm_radius(setup.A, eta_w), tube.radius, tube.eta, settled)
 

@@ -55,12 +55,12 @@ class LinearizationCheck(NamedTuple):
 
 class HessianCheck(NamedTuple):
     """Sampled Hessian norms `rk4: (n,)`, `euler: (n,)` against `eta_H` (estimated, RK4) and
-    `euler_certified` (`arm.arm_hessian_bound`)."""
+    `euler_proven` (`arm.arm_hessian_bound`)."""
 
     rk4: np.ndarray
     euler: np.ndarray
     eta_H: float
-    euler_certified: float
+    euler_proven: float
 
 
 def _ball(key, n, dim, radius, dtype):
@@ -125,5 +125,5 @@ def hessian_check(setup: DeviationSetup, key, samples: int = 5000) -> HessianChe
     for name, F in (("rk4", nominal_model(delta)), ("euler", euler(arm.vector_field, delta))):
         fn = jax.jit(jax.vmap(lambda x, u, F=F: hessian_norm(F, x, u, params)))
         norms[name] = np.asarray(fn(xs, us))
-    certified = arm.arm_hessian_bound(params, math.pi / 16, delta)
-    return HessianCheck(norms["rk4"], norms["euler"], float(setup.eta_H), certified)
+    proven = arm.arm_hessian_bound(params, math.pi / 16, delta)
+    return HessianCheck(norms["rk4"], norms["euler"], float(setup.eta_H), proven)

@@ -8,7 +8,7 @@ import numpy as np
 
 def plot_histograms(report, m=None, bins: int = 60):
     """One histogram of `||e_m||` per disturbance kind at step `m` (default `L`), with the
-    paper's radius, the certified radius and the worst cases drawn. Returns the figure."""
+    paper's radius, the robust radius and the worst cases drawn. Returns the figure."""
     import matplotlib.pyplot as plt
 
     L = report.setup.us.shape[0]
@@ -17,7 +17,7 @@ def plot_histograms(report, m=None, bins: int = 60):
     fig, axes = plt.subplots(1, len(kinds), figsize=(4 * len(kinds), 3.2), squeeze=False)
     lines = {
         "paper radius": (float(report.bounds.paper[m]), "tab:red", "--"),
-        "certified": (float(report.bounds.certified[m]), "tab:green", "-"),
+        "robust": (float(report.bounds.robust[m]), "tab:green", "-"),
         "linear worst": (float(report.linear.value[m]), "k", ":"),
         "nonlinear worst": (float(report.nonlinear.value[m]), "tab:purple", "-."),
     }
@@ -34,14 +34,14 @@ def plot_histograms(report, m=None, bins: int = 60):
 
 def plot_deviation(report):
     """Largest deviation against `m` (sampled per kind, linear and nonlinear worst case)
-    with the paper's and the certified radius. Returns the figure."""
+    with the paper's and the robust radius. Returns the figure."""
     import matplotlib.pyplot as plt
 
     L = report.setup.us.shape[0]
     ms = np.arange(L + 1)
     fig, ax = plt.subplots(figsize=(6.5, 4))
     ax.plot(ms, report.bounds.paper, "r--", label="paper radius m eta")
-    ax.plot(ms, report.bounds.certified, "g-", label="certified")
+    ax.plot(ms, report.bounds.robust, "g-", label="robust")
     ax.plot(ms, report.bounds.linear, "g:", label="norm radius (no remainder)")
     ax.plot(ms, report.linear.value, "k.", label="linear worst case (exact)")
     ax.plot(ms, report.nonlinear.value, "m+", label="nonlinear worst case (Adam)")
@@ -71,7 +71,7 @@ def plot_linearization(report, bins: int = 60):
     b.hist(h.rk4, bins=bins, alpha=0.6, label="RK4")
     b.hist(h.euler, bins=bins, alpha=0.6, label="Euler")
     b.axvline(h.eta_H, color="g", label="eta_H (estimate, RK4)")
-    b.axvline(h.euler_certified, color="k", linestyle=":", label="arm_hessian_bound (Euler)")
+    b.axvline(h.euler_proven, color="k", linestyle=":", label="arm_hessian_bound (Euler)")
     b.set_xlabel("||H(x,u)||")
     b.legend(fontsize=7)
     fig.tight_layout()

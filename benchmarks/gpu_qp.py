@@ -1,0 +1,225 @@
+"""Batched OCP-2 throughput of the QP methods (issue 14): solves/s, solved fraction, max |du|.
+
+    python benchmarks/gpu_qp.py --batches 1024 16384 65536 --out DIR          # on a GPU
+    python benchmarks/gpu_qp.py --batches 8 64 --ref-batch 64 --out /tmp/x    # CPU smoke test
+
+One OCP 2 = linearize along the zero-input guess + condense + QP, from a random feasible state
+of the paper's arm (`bench_instances.random_states`), vmapped and jitted. Cases: the library
+path (`MPCSpec.qp_method`) with "admm" and "ipm", and ADMM option variants (`--variants`).
+Accuracy: max |du| of every case against a float64 interior point reference on the first
+`--ref-batch` states, and (float32) against float64 ADMM on the whole batch. All float32
+products run at `jax_default_matmul_precision = "highest"` (no TF32) unless `--tf32`.
+Writes DIR/gpu_qp-<platform>.json and .md; prints one JSON row per case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--batches", type=int, nargs="+", default=[1024, 16384, 65536])
+    p.add_argument("--ref-batch", type=int, default=4096)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--admm-iters", type=int, default=400)
+    p.add_argument("--variants", nargs="*", default=["block", "check20", "retries2", "mixed"])
+    p.add_argument("--ipm-f32", action="store_true", help="also time the IPM in float32")
+    p.add_argument("--tf32", action="store_true", help="leave JAX's default matmul precision")
+    p.add_argument("--out", default=str(Path(__file__).parent / "results"))
+    return p.parse_args(argv)
+
+
+VARIANTS = {
+    "default": {},
+    "block": {"inverse": "block"},
+    "check25": {"check_every": 25},
+    "fixed_rho": {"adaptive_rho": False},
+    "block_check25": {"inverse": "block", "check_every": 25},
+    "check20": {"check_every": 20},
+    "retries2": {"polish_retries": 2},
+    # float64 data (linearize + condense in float64), ADMM and polish in float32, then a
+    # float64 refinement of the active-set solution (ADMMOptions.compute_dtype).
+    "mixed": {"compute_dtype": "float32"},
+}
+
+
+def pipeline(spec, method, max_iter, options=None):
+    """`(params, x0s: (B, 5)) -> (z, status, iterations)` jitted over the batch."""
+    import bench_instances as bi
+
+    from jaxmpc.mpc import build_ocp
+    from jaxmpc.ocp import condense
+    from jaxmpc.solvers import admm
+    from jaxmpc.solvers.qp import _validate, solve_qp
+
+    def one(params, x0):
+        N = spec.horizon
+        guess = bi.zero_guess(spec, params, x0)
+        zx = jnp.zeros((N, spec.nx), x0.dtype)
+        zu = jnp.zeros((N, spec.nu), x0.dtype)
+        ocp, _ = build_ocp(spec, params, x0, guess, 0, zx, zu)
+        qp = condense(ocp, spec.state_rows)
+        if options is None:
+            sol = solve_qp(qp, max_iter=max_iter, tol=spec.qp_tol, method=method)
+        else:
+            qp = _validate(qp, None, max_iter, spec.qp_tol)
+            opts = admm.ADMMOptions(**options)
+            sol = admm.solve_qp_admm(qp, None, max_iter, spec.qp_tol, opts)
+        return sol.z, sol.status, sol.iterations
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+def timed(f, args, repeats):
+    start = time.perf_counter()
+    compiled = f.lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    out = jax.block_until_ready(compiled(*args))
+    ts = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        ts.append(time.perf_counter() - start)
+    ts = ts or [float("nan")]
+    return out, compile_s, float(np.median(ts)), float(np.min(ts))
+
+
+def run_case(name, f, params, states, dtype, repeats, refs):
+    x0s = states.astype(dtype)
+    (z, status, iters), compile_s, med, best = timed(f, (params, x0s), repeats)
+    z, status, iters = np.asarray(z, np.float64), np.asarray(status), np.asarray(iters)
+    B = x0s.shape[0]
+    row = {
+        "case": name,
+        "dtype": jnp.dtype(dtype).name,
+        "batch": B,
+        "compile_s": compile_s,
+        "median_s": med,
+        "min_s": best,
+        "solves_per_s": B / med,
+        "solved_fraction": float(np.mean(status == 0)),
+        "status_counts": {int(s): int(np.sum(status == s)) for s in np.unique(status)},
+        "iterations_median": float(np.median(iters)),
+        "iterations_max": int(np.max(iters)),
+    }
+    for ref_name, ref in refs.items():
+        k = min(B, ref.shape[0])
+        ok = status[:k] == 0
+        row[f"max_du_vs_{ref_name}"] = float(np.max(np.abs(z[:k] - ref[:k])))
+        row[f"max_du_solved_vs_{ref_name}"] = float(
+            np.max(np.abs(z[:k][ok] - ref[:k][ok]), initial=0.0)
+        )
+    print(json.dumps(row), flush=True)
+    return row, z
+
+
+def main(argv=None):
+    args = parse(argv)
+    jax.config.update("jax_enable_x64", True)
+    if not args.tf32:
+        jax.config.update("jax_default_matmul_precision", "highest")
+    import bench_instances as bi
+
+    from jaxmpc.arm import tasks
+
+    task = tasks.reaching_task(300, 30)
+    setup = tasks.arm_setup(task.reference, horizon=30, bound_samples=2000)
+    spec, params64 = setup.spec, setup.params
+    params32 = bi.cast_params(params64, jnp.float32)
+    device = jax.devices()[0]
+    bmax = max(args.batches)
+    states = bi.random_states(jax.random.key(1), bmax, jnp.float64)
+    rows = []
+
+    def case(name, f, params, x0s, dtype, repeats):
+        """One row (or its error, e.g. out of memory), written out at once."""
+        try:
+            r, z = run_case(name, f, params, x0s, dtype, repeats, refs)
+        except Exception as e:  # noqa: BLE001 - recorded in the results
+            r, z = {"case": name, "error": f"{type(e).__name__}: {str(e)[:300]}"}, None
+            print(json.dumps(r), flush=True)
+        rows.append(r)
+        write(args, device, rows)
+        return z
+
+    ref_ipm = pipeline(spec, "ipm", 50)
+    k = min(args.ref_batch, bmax)
+    ref, *_ = timed(ref_ipm, (params64, states[:k]), 0)
+    refs = {"ipm_f64": np.asarray(ref[0])}
+    f_admm = pipeline(spec, "admm", args.admm_iters)
+    z64 = case("admm_f64", f_admm, params64, states, jnp.float64, args.repeats)
+    if z64 is not None:
+        refs["admm_f64_full"] = z64
+    for B in sorted(args.batches):
+        case(f"admm_f32_b{B}", f_admm, params32, states[:B], jnp.float32, args.repeats)
+    for v in args.variants:
+        f = pipeline(spec, "admm", args.admm_iters, VARIANTS[v])
+        mixed = "compute_dtype" in VARIANTS[v]
+        p, dt = (params64, jnp.float64) if mixed else (params32, jnp.float32)
+        case(f"admm_{'mixed' if mixed else 'f32'}_{v}", f, p, states, dt, args.repeats)
+    case("ipm_f64", ref_ipm, params64, states, jnp.float64, 1)
+    if args.ipm_f32:
+        case("ipm_f32", ref_ipm, params32, states, jnp.float32, 1)
+
+
+def write(args, device, rows):
+    meta = {
+        "device": device.device_kind,
+        "platform": device.platform,
+        "matmul_precision": "default" if args.tf32 else "highest",
+        "jax": jax.__version__,
+        "python": sys.version.split()[0],
+        "machine": platform.platform(),
+        "command": "python benchmarks/gpu_qp.py " + " ".join(sys.argv[1:]),
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"gpu_qp-{device.platform}"
+    stem.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    keys = [
+        "case",
+        "dtype",
+        "batch",
+        "compile_s",
+        "median_s",
+        "solves_per_s",
+        "solved_fraction",
+        "iterations_median",
+        "iterations_max",
+        "max_du_vs_ipm_f64",
+        "max_du_solved_vs_ipm_f64",
+        "max_du_vs_admm_f64_full",
+        "status_counts",
+    ]
+    lines = [
+        f"# Batched OCP 2 on {meta['device']} (jax {meta['jax']}, matmul precision "
+        f"{meta['matmul_precision']})",
+        "",
+        f"Command: `{meta['command']}`",
+        "",
+        "| " + " | ".join(keys) + " |",
+        "|" + "---|" * len(keys),
+    ]
+    for r in rows:
+        cells = []
+        for key in keys:
+            v = r.get(key, "")
+            cells.append(f"{v:.3g}" if isinstance(v, float) else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

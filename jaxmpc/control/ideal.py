@@ -1,0 +1,77 @@
+"""The ideal MPC: zero delay, OCP 1 solved to convergence at every sample.
+
+At sample `t` it measures `x(t)`, solves the nonlinear OCP 1 from it by SQP (the guess and
+the QP warm start are the previous plan and its QP solution advanced one sample) and applies
+the plan's first input at once: the theoretical best, not realizable when a solve takes time.
+A failed (or, with `fault.overrun`, late) solve is replaced by the previous plan advanced one
+sample, zero velocity once it runs out.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..linearize import rollout
+from ..mpc import (
+    MPCSpec,
+    check_spec,
+    cold_guess,
+    is_usable,
+    shift_guess,
+    solve_nonlinear_ocp,
+)
+from ..ocp import Prediction
+from ..solvers.qp import QPSolution
+from .base import (
+    Controller,
+    Monitor,
+    Solve,
+    begin,
+    check_setup,
+    finish,
+    monitor_init,
+    select,
+    stop_shift,
+    warm_start,
+)
+
+
+class IdealState(NamedTuple):
+    """`t`: the sample index; `plan`: the plan of the last sample with its nominal states;
+    `qp`: its last QP solution (the next warm start); `status`; `monitor`."""
+
+    t: jax.Array
+    plan: Prediction
+    qp: QPSolution
+    status: jax.Array
+    monitor: Monitor
+
+
+def ideal_mpc(spec: MPCSpec) -> Controller:
+    """Zero-delay nonlinear MPC (OCP 1 at every sample). A failed (or, with
+    `fault.overrun`, late) solve is replaced by the previous plan advanced one sample."""
+    check_spec(spec)
+    N = spec.horizon
+
+    def init(x0, params):
+        x0 = check_setup(spec, params, x0)
+        sol = solve_nonlinear_ocp(spec, params, x0, cold_guess(spec, params, x0), 0)
+        return IdealState(jnp.int32(0), sol.plan, sol.qp, sol.status, monitor_init(x0))
+
+    def step(state, x, params, fault=None):
+        seen = begin(spec, params, state.monitor, x, fault)
+        shift = jnp.minimum(state.t, 1)
+        guess = shift_guess(spec, params, seen.x, state.plan.us, shift)
+        warm = warm_start(state.qp, guess.us, shift, N)
+        sol = solve_nonlinear_ocp(spec, params, seen.x, guess, state.t, warm_start=warm)
+        ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us)) & ~seen.overrun
+        stop_us = stop_shift(state.plan.us, shift, params.u_safe)
+        fallback = Prediction(rollout(spec.model, seen.x, stop_us, params.model), stop_us)
+        plan = select(ok, sol.plan, fallback)
+        qp = select(ok, sol.qp, warm)
+        solve = Solve(True, sol.status, ~ok, sol.iterations, sol.qp.iterations, ~ok)
+        u, monitor, info = finish(spec, params, state.monitor, seen, plan.us[0], solve, seen.x)
+        return u, IdealState(state.t + 1, plan, qp, sol.status, monitor), info
+
+    return Controller("ideal", 0, init, step, spec)

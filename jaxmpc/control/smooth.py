@@ -1,0 +1,183 @@
+"""The robust tube-based smooth MPC: the paper's Algorithm 1 with computation time `m`.
+
+At `t_k` (every `m` samples) it measures `x(t_k)`, predicts `x*(t_k + m | t_k)` with the
+nominal model and the plan being applied (with its feedback), linearizes once along the
+shifted plan, tightens the constraints by the tube around the new plan (`tightening.py`), and
+solves the linear OCP 2 from that prediction with the same linearization, warm-started from
+the applied plan's QP solution advanced `m` samples. The plan is stored and, from `t_{k+1}`,
+applied as `u = v + K (x - x*)`; the ancillary gain `K` is `spec.lqr`'s at the plan's first
+state (the terminal weight is `spec.lqr`'s at the horizon's last reference state).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..linearize import rollout
+from ..mpc import (
+    MPCSpec,
+    OCPStatus,
+    check_delay,
+    check_spec,
+    cold_guess,
+    is_usable,
+    linearize_guess,
+    shift_guess,
+    solve_linear_ocp,
+    solve_nonlinear_ocp,
+)
+from ..ocp import Prediction, shift_solution, zero_solution
+from ..solvers.qp import QPSolution
+from .base import (
+    Controller,
+    Monitor,
+    Solve,
+    begin,
+    check_setup,
+    finish,
+    monitor_init,
+    select,
+    stop_shift,
+    warm_start,
+)
+from .tightening import TUBES, rollout_with_feedback, tightening
+
+
+class Plan(NamedTuple):
+    """A stored plan: `nominal` (its inputs and nominal states), `K: (nu, nx)` its ancillary
+    gain, `radius: (N + 1,)` the tube radius along it, `qp` its QP solution, `proven` (bool)
+    the radius is the proven tube's (`tightening.Tightening.proven`)."""
+
+    nominal: Prediction
+    K: jax.Array
+    radius: jax.Array
+    qp: QPSolution
+    proven: jax.Array
+
+
+class SmoothState(NamedTuple):
+    """`active`: the plan applied during the current period; `next`: the plan computed during
+    it for the next one; the last solve's `status` and `fallback`; `monitor`."""
+
+    t: jax.Array
+    active: Plan
+    next: Plan
+    status: jax.Array
+    fallback: jax.Array
+    monitor: Monitor
+
+
+def ancillary_gain(spec: MPCSpec, params, x) -> jax.Array:
+    """`K: (nu, nx)` of `spec.lqr` at the plan's first state `x` (zeros where not finite)."""
+    K = spec.lqr(x, params.model, params.Q, params.R).K.astype(x.dtype)
+    return jnp.where(jnp.isfinite(K), K, jnp.zeros_like(K))
+
+
+def advance(spec: MPCSpec, params, plan: Plan, steps: int) -> Plan:
+    """`plan` advanced `steps` samples (zero velocity once it runs out, nominal states rolled
+    out from its state at `steps`): what goes on when the next plan is late."""
+    N = spec.horizon
+    us = stop_shift(plan.nominal.us, steps, params.u_safe)
+    nominal = Prediction(rollout(spec.model, plan.nominal.xs[steps], us, params.model), us)
+    radius = plan.radius[jnp.minimum(jnp.arange(N + 1) + steps, N)]
+    return Plan(nominal, plan.K, radius, shift_solution(plan.qp, steps, N), plan.proven)
+
+
+def smooth_mpc(
+    spec: MPCSpec, delay: int, tube: str = "robust", converge: bool = False
+) -> Controller:
+    """Robust tube-based smooth MPC (Algorithm 1) with computation time `delay` samples.
+
+    Each period solves the linear OCP 2 once (linearized along the shifted plan); with
+    `converge=True` it iterates it to convergence (OCP 1 from the predicted state). A failed
+    solve is replaced by the previous plan advanced `delay` samples (zero velocity once it runs
+    out), applied with the ancillary feedback; so is a plan that is late (`fault.overrun` at a
+    period start), and the next solve starts from the prediction along that fallback.
+    """
+    check_spec(spec)
+    check_delay(delay, spec.horizon)
+    tube = "robust" if tube == "certified" else tube  # TEMPORARY old name, removed before commit
+    if tube not in TUBES:
+        raise ValueError(f"tube must be one of {TUBES}, got {tube!r}")
+    if not isinstance(converge, bool):
+        raise TypeError(f"converge: expected a bool, got {converge!r}")
+    m, N = delay, spec.horizon
+
+    def plan_from(x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, first):
+        """The plan for `x_start`, and its status and fallback flag."""
+        model = linearize_guess(spec, params, guess)
+        tight = tightening(spec, params, gap, model, K_gap, K, tube)
+        args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
+        if first or converge:
+            sol = solve_nonlinear_ocp(*args, warm_start=warm, model=model)
+        else:
+            sol = solve_linear_ocp(*args, warm_start=warm, model=model)
+        ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
+        fallback = Prediction(rollout(spec.model, x_start, fallback_us, params.model), fallback_us)
+        plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
+        plan = select(ok, plan, Plan(fallback, K, tight.radius, warm, tight.proven))
+        status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
+        return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations
+
+    def init(x0, params):
+        # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP.
+        x0 = check_setup(spec, params, x0)
+        no_gap = (x0[None], jnp.zeros((0, spec.nu), x0.dtype))
+        guess = cold_guess(spec, params, x0)
+        K = ancillary_gain(spec, params, x0)
+        zero = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
+        warm = warm_start(zero, guess.us, 0, N)
+        plan, status, fallback, _ = plan_from(
+            x0, guess, guess.us, no_gap, K, K, warm, jnp.int32(0), params, True
+        )
+        monitor = monitor_init(x0, fallback)
+        return SmoothState(jnp.int32(0), plan, plan, status, fallback, monitor)
+
+    def solve(state, x, params, overrun):
+        # The plan due now becomes active, unless it is late: then the active one goes on.
+        late_plan = advance(spec, params, state.active, m)
+        active = select(overrun, late_plan, state.next)
+        gap = rollout_with_feedback(spec, params, x, active.nominal, active.K, m)
+        x_pred = gap[0][m]
+        x_pred = jnp.where(jnp.all(jnp.isfinite(x_pred)), x_pred, active.nominal.xs[m])
+        guess = shift_guess(spec, params, x_pred, active.nominal.us, m)
+        warm = warm_start(active.qp, guess.us, m, N)
+        K = ancillary_gain(spec, params, x_pred)
+        fallback_us = stop_shift(active.nominal.us, m, params.u_safe)
+        plan, status, fallback, qp_iterations = plan_from(
+            x_pred, guess, fallback_us, gap, active.K, K, warm, state.t + m, params, False
+        )
+        new = state._replace(active=active, next=plan, status=status, fallback=fallback | overrun)
+        count = fallback.astype(jnp.int32) + overrun.astype(jnp.int32)
+        return new, qp_iterations, count
+
+    def skip(state, x, params, overrun):
+        return state, jnp.int32(0), jnp.int32(0)
+
+    def step(state, x, params, fault=None):
+        seen = begin(spec, params, state.monitor, x, fault)
+        phase = state.t % m
+        state, qp_iterations, count = jax.lax.cond(
+            phase == 0, solve, skip, state, seen.x, params, seen.overrun
+        )
+        solved = phase == 0
+        active = state.active
+        nominal = active.nominal.xs[phase]
+        u = active.nominal.us[phase] + active.K @ (seen.x - nominal)
+        report = Solve(solved, state.status, state.fallback, solved, qp_iterations, count)
+        u, monitor, info = finish(
+            spec,
+            params,
+            state.monitor,
+            seen,
+            u,
+            report,
+            nominal,
+            active.radius[phase],
+            tube != "none",
+            active.proven,
+        )
+        return u, state._replace(t=state.t + 1, monitor=monitor), info
+
+    return Controller(f"smooth(m={m}, tube={tube})", m, init, step, spec)

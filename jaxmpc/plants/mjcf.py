@@ -1,0 +1,212 @@
+"""An MJCF model as it is published, as a joint-space `Plant` (MJX underneath).
+
+Published models (e.g. MuJoCo Menagerie arms) drive every joint by a position servo, carry no
+end-effector site and have more joints than a task needs. `load_joint_plant` takes them as
+they are:
+
+* Active joints: the hinge or slide joints named in `joints`; every other joint is LOCKED at
+  its reference pose `qpos0` by removing it from the model (`mujoco.MjSpec`; its body becomes
+  rigidly attached to its parent, exactly), together with the actuators that drive it.
+* Controller state and input: `x = q: (n,)` the active joints' positions, `u: (n,)` their
+  velocity commands, held for one sample `delta`; the nominal model is `x+ = x + delta u`
+  (`joint_integrator`).
+* Servos. A position servo (`<position>`, or `<general>` with `biasprm = (0, -kp, -kv)`) is
+  driven through its target: the plant state carries a target `r: (n,)` and each of the
+  `substeps` physics steps of a sample moves it by `delta u / substeps` (a ramp); the servo
+  is sent `ctrl = r + (kv / kp) u` (velocity feed-forward: its damping term `-kv qdot` would
+  otherwise make the joint lag the ramp by `kv u / kp`). `init` starts the target at
+  `q0 + g(q0) / kp` (`g` the bias forces at rest: gravity), so the arm rests at `q0` instead
+  of sagging. A velocity servo (`biasprm = (0, 0, -kv)`) gets `ctrl = u` directly.
+  The gear must be 1 on position servos.
+* Disturbance: `w: (n,)` is added to `q` after each sample.
+* End effector: a `body` and an `offset: (3,)` in its frame (no site needed); `tip(state)`
+  gives its world position `(3,)`.
+* Integrators. MuJoCo's default Euler integrator treats joint damping and servo velocity gains
+  explicitly; with stiff servos the plant drifts or rings. `load_joint_plant` warns when the
+  model uses Euler with damping or velocity gains, and `integrator="implicitfast"` overrides it.
+
+The mismatch between the plant and the nominal model is largest on the first step from rest
+(the servo must first accelerate): `calibrate` measures the one-step prediction error along an
+input sequence that starts from rest and reports the first step apart from the rest; its
+`bound` covers both (an estimate: label `"estimated"`).
+"""
+
+import dataclasses
+import os
+import warnings
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import mujoco
+import numpy as np
+
+INTEGRATORS = {"euler": 0, "rk4": 1, "implicit": 2, "implicitfast": 3}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class JointArm:
+    """The reduced model: `mj_model` (locked joints removed, timestep `delta / substeps`),
+    `joints` (active, in order), `qadr`, `dofadr`, `actuators`: `(n,)` indices, `position`:
+    `(n,)` bool (position servo, else velocity servo), `kp, kv: (n,)` the position servos'
+    gains (0 for velocity servos),
+    `body`, `body_id`, `offset: (3,)`, `locked`: names removed, `delta`, `substeps`."""
+
+    mj_model: mujoco.MjModel
+    joints: tuple[str, ...]
+    qadr: np.ndarray
+    dofadr: np.ndarray
+    actuators: np.ndarray
+    position: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray
+    body: str
+    body_id: int
+    offset: np.ndarray
+    locked: tuple[str, ...]
+    delta: float
+    substeps: int
+
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+
+class JointPlantState(NamedTuple):
+    """`qpos: (nq,)`, `qvel: (nv,)`, `qacc_warmstart: (nv,)`, `target: (n,)` the position
+    servos' targets, `time: ()`."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    qacc_warmstart: jax.Array
+    target: jax.Array
+    time: jax.Array
+
+
+def _lock(spec: mujoco.MjSpec, joints, path) -> tuple[str, ...]:
+    names = [j.name for j in spec.joints]
+    for name in joints:
+        if name not in names:
+            raise ValueError(f"unknown joint {name!r}; joints in {Path(path).name}: {names}")
+    locked = tuple(n for n in names if n not in joints)
+    for actuator in list(spec.actuators):
+        if actuator.target in locked:
+            spec.delete(actuator)
+    for joint in list(spec.joints):
+        if joint.name in locked:
+            spec.delete(joint)
+    return locked
+
+
+def _servo(m: mujoco.MjModel, jid: int, name: str) -> tuple[int, bool, float, float]:
+    """`(actuator, is_position, kp, kv)` of the one joint actuator on joint `jid`."""
+    acts = [
+        a
+        for a in range(m.nu)
+        if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == jid
+    ]
+    if len(acts) != 1:
+        raise ValueError(
+            f"joint {name!r} must be driven by exactly one actuator, found {len(acts)}"
+        )
+    a = acts[0]
+    gain, bias = m.actuator_gainprm[a, 0], m.actuator_biasprm[a, :3]
+    affine = (
+        m.actuator_dyntype[a] == mujoco.mjtDyn.mjDYN_NONE
+        and m.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+        and m.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+        and gain > 0
+        and bias[0] == 0
+    )
+    position = affine and np.isclose(bias[1], -gain)
+    velocity = affine and bias[1] == 0 and np.isclose(bias[2], -gain)
+    if not (position or velocity):
+        raise ValueError(
+            f"actuator on joint {name!r} is neither a position servo (biasprm = (0, -kp, -kv)) "
+            f"nor a velocity servo (biasprm = (0, 0, -kv)): gainprm[0] = {gain}, biasprm[:3] = "
+            f"{bias.tolist()}"
+        )
+    if position and not np.isclose(m.actuator_gear[a, 0], 1.0):
+        raise ValueError(
+            f"position servo on joint {name!r} needs gear 1, got {m.actuator_gear[a, 0]}"
+        )
+    if not position:
+        return a, False, 0.0, 0.0
+    return a, True, float(gain), float(-bias[2])
+
+
+def _check_integrator(m: mujoco.MjModel, integrator) -> None:
+    if integrator is not None:
+        if integrator not in INTEGRATORS:
+            raise ValueError(
+                f"integrator: expected one of {tuple(INTEGRATORS)}, got {integrator!r}"
+            )
+        m.opt.integrator = INTEGRATORS[integrator]
+        return
+    explicit = m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    velocity_gain = np.any(m.actuator_biasprm[:, 2] < 0) or np.any(m.dof_damping > 0)
+    if explicit and velocity_gain:
+        warnings.warn(
+            "the model uses MuJoCo's Euler integrator with joint damping or servo velocity "
+            "gains, which it integrates explicitly: the plant may drift (a spinning wrist) or "
+            "ring; pass integrator='implicitfast'",
+            stacklevel=3,
+        )
+
+
+def load_joint_arm(
+    mjcf_path: str | os.PathLike,
+    joints,
+    body: str,
+    offset=(0.0, 0.0, 0.0),
+    *,
+    delta: float = 0.05,
+    substeps: int = 10,
+    integrator: str | None = None,
+) -> JointArm:
+    """Read an MJCF file as published (module docstring); raises `FileNotFoundError` or a
+    `ValueError` naming the unknown joint or body, or the actuator that is not a servo."""
+    path = Path(mjcf_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no MJCF file at {str(path)!r}")
+    joints = tuple(joints)
+    if not joints or len(set(joints)) != len(joints):
+        raise ValueError(f"joints: expected distinct joint names, got {list(joints)}")
+    if not (isinstance(substeps, int) and substeps >= 1) or not delta > 0:
+        raise ValueError(f"expected delta > 0 and an int substeps >= 1, got {delta}, {substeps}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    locked = _lock(spec, joints, path)
+    m = spec.compile()
+    body_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
+    if body_id < 0:
+        bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(m.nbody)]
+        raise ValueError(f"unknown body {body!r}; bodies in {path.name}: {bodies}")
+    offset = np.asarray(offset, np.float64)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise ValueError(f"offset: expected 3 finite numbers, got {offset!r}")
+    jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints]
+    for jid, name in zip(jids, joints, strict=True):
+        if int(m.jnt_type[jid]) not in (
+            int(mujoco.mjtJoint.mjJNT_HINGE),
+            int(mujoco.mjtJoint.mjJNT_SLIDE),
+        ):
+            raise ValueError(f"joint {name!r} is not a hinge or slide joint")
+    servos = [_servo(m, j, n) for j, n in zip(jids, joints, strict=True)]
+    _check_integrator(m, integrator)
+    m.opt.timestep = delta / substeps
+    return JointArm(
+        mj_model=m,
+        joints=joints,
+        qadr=np.array([m.jnt_qposadr[j] for j in jids]),
+        dofadr=np.array([m.jnt_dofadr[j] for j in jids]),
+        actuators=np.array([s[0] for s in servos]),
+        position=np.array([s[1] for s in servos]),
+        kp=np.array([s[2] for s in servos]),
+        kv=np.array([s[3] for s in servos]),
+        body=body,
+        body_id=int(body_id),
+        offset=offset,
+        locked=locked,
+        delta=float(delta),
+        substeps=int(substeps),
+    )

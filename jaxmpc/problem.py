@@ -1,0 +1,310 @@
+"""Bring your own model: `setup` builds the `MPCSpec` and `MPCParams` of any discrete model.
+
+    problem = setup(model, x_ref=goal, x_lower=..., x_upper=..., u_lower=..., u_upper=...,
+                    Q=..., R=..., horizon=20, delta=0.05, eta_1=1e-4)
+    controller = smooth_mpc(problem.spec, delay=2)
+
+`model(x, u, p) -> x+` is the nominal discrete model (`x: (nx,)`, `u: (nu,)`, `p` a pytree of
+parameters, `model_params`); `nx`, `nu` are the lengths of the state and input bounds. What
+`setup` does, in order:
+
+1. Checks every argument in Python (shapes, dtypes, ordered bounds, definite weights) and the
+   model's output: `jax.eval_shape` of `model` at `(nx,)`, `(nu,)` of `dtype` must give
+   `(nx,)` of `dtype` (a wrong `nx` or a float64 constant in a float32 model is named here,
+   not as a `scan` carry error later). Dtype rule: everything is cast to `dtype`; integer
+   arrays are rejected where a state is expected.
+2. Constraint rows: `state_rows` are the state rows with a finite bound (default); rows with
+   infinite bounds are not constraints. `nonlinear_rows` (default all) are the rows the tube
+   bounds.
+3. The bounds the tube needs, over `box` (default the finite constraint box; give it where a
+   bound is infinite): `eta_H` and the Hessian blocks `curvature` of the model, and the model
+   mismatch `sup ||plant_model - model||` when a `plant_model` is given. Each is either given
+   (a float you can prove) or estimated by sampling (`bounds.EstimatedBound`, label
+   `"estimated"`); `Problem.label` says which. `eta_w = eta_1 + mismatch`.
+4. The terminal (`terminal.choose_terminal`): the DARE where it is stabilizable, otherwise the
+   reduced controllable-subspace LQR, a given weight, or none; `Problem.terminal` names it.
+5. References: `x_ref: (nx,)` or `(T, nx)`, `u_ref: (nu,)` or `(T, nu)` (default `u_safe`),
+   `u_safe: (nu,)` the input applied before the first plan and when a plan runs out (default
+   zero; e.g. gravity compensation). They go into `MPCParams` where it has the fields.
+"""
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _checks as checks
+from .bounds import Box, EstimatedBound, hessian_block_bounds, hessian_bound, mismatch_bound
+from .mpc import MPCParams, MPCSpec
+from .terminal import TERMINALS, choose_terminal
+
+
+class Problem(NamedTuple):
+    """What `setup` returns. `spec`, `params`: the MPC problem; `terminal`: the terminal
+    taken (`terminal.TERMINALS`); `eta_1`: the disturbance bound; `mismatch`, `eta_H`,
+    `curvature`: the bounds used (floats or `(3,)`; `EstimatedBound` where sampled); `label`:
+    `"estimated"` if any bound was sampled, else `"given"`; `u_safe: (nu,)`; `box`: the box
+    the bounds hold on."""
+
+    spec: MPCSpec
+    params: MPCParams
+    terminal: str
+    eta_1: float
+    mismatch: Any
+    eta_H: Any
+    curvature: Any
+    label: str
+    u_safe: np.ndarray
+    box: Box
+
+
+def setup(
+    model: Callable,
+    *,
+    x_ref,
+    x_lower,
+    x_upper,
+    u_lower,
+    u_upper,
+    Q,
+    R,
+    horizon: int,
+    delta: float,
+    eta_1: float = 0.0,
+    u_ref=None,
+    u_safe=None,
+    model_params: Any = None,
+    plant_model: Callable | None = None,
+    mismatch: float | None = None,
+    eta_H: float | None = None,
+    curvature=None,
+    box: Box | None = None,
+    state_rows: tuple[int, ...] | None = None,
+    nonlinear_rows: tuple[int, ...] | None = None,
+    terminal: str | Callable = "auto",
+    terminal_weight=None,
+    dtype=jnp.float64,
+    bound_samples: int = 20_000,
+    seed: int = 0,
+    **spec_options,
+) -> Problem:
+    """The MPC problem of `model` (module docstring). `spec_options` go to `MPCSpec`
+    (`qp_iterations`, `qp_method`, `sqp_iterations`, ...). `terminal` is one of
+    `terminal.TERMINALS` or an `MPCSpec.lqr` function of your own. Float64 needs
+    `jax_enable_x64`."""
+    dtype = check_dtype(dtype)
+    bounds = [_vector(n, v) for n, v in (("x_lower", x_lower), ("x_upper", x_upper))]
+    bounds += [_vector(n, v) for n, v in (("u_lower", u_lower), ("u_upper", u_upper))]
+    nx, nu = bounds[0].shape[0], bounds[2].shape[0]
+    check_problem(bounds, Q, R, horizon, delta, eta_1, bound_samples, seed, nx, nu)
+    x_ref = _reference("x_ref", x_ref, nx)
+    u_safe = np.zeros(nu) if u_safe is None else _vector("u_safe", u_safe, nu)
+    checks.inside("u_safe", u_safe, bounds[2], bounds[3], bound_names=("u_lower", "u_upper"))
+    u_ref = _reference("u_ref", u_safe if u_ref is None else u_ref, nu)
+    model_params = () if model_params is None else model_params
+    check_model("model", model, nx, nu, model_params, dtype)
+    if plant_model is not None:
+        check_model("plant_model", plant_model, nx, nu, model_params, dtype)
+    state_rows = _rows("state_rows", state_rows, nx, bounds)
+    nonlinear_rows = _rows("nonlinear_rows", nonlinear_rows, nx, None)
+    box = _box(box, bounds, dtype)
+    cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    mp = jax.tree.map(lambda a: jnp.asarray(a, dtype) if _is_float(a) else a, model_params)
+    measured = _estimate(
+        model, plant_model, mp, box, mismatch, eta_H, curvature, bound_samples, seed
+    )
+    mismatch_v, eta_H_v, curvature_v = (_value(b) for b in measured)
+    label = "estimated" if any(isinstance(b, EstimatedBound) for b in measured) else "given"
+    if callable(terminal):
+        name, lqr = "custom", terminal
+    else:
+        name, lqr = choose_terminal(
+            model,
+            cast(x_ref[-1]),
+            cast(u_ref[-1]),
+            mp,
+            cast(Q),
+            cast(R),
+            terminal,
+            terminal_weight,
+        )
+    spec = MPCSpec(
+        model=model,
+        horizon=horizon,
+        delta=delta,
+        nx=nx,
+        nu=nu,
+        state_rows=state_rows,
+        lqr=lqr,
+        nonlinear_rows=nonlinear_rows,
+        **spec_options,
+    )
+    values = (eta_1 + mismatch_v, eta_H_v, curvature_v)
+    params = _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype)
+    return Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
+
+
+def _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype) -> MPCParams:
+    """The `MPCParams` (cast to `dtype`); `values = (eta_w, eta_H, curvature)`. `u_ref`
+    and `u_safe` go in where `MPCParams` has the fields."""
+    cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    eta_w, eta_H, curvature = values
+    fields = dict(model=mp, Q=cast(Q), R=cast(R), reference=cast(x_ref))
+    for name, value in zip(("x_lower", "x_upper", "u_lower", "u_upper"), bounds, strict=True):
+        fields[name] = cast(value)
+    fields.update(eta_w=cast(eta_w), eta_H=cast(eta_H), curvature=cast(curvature))
+    for name, value in (("u_ref", u_ref), ("u_safe", u_safe)):
+        if name in MPCParams._fields:
+            fields[name] = cast(value)
+    return MPCParams(**fields)
+
+
+def with_disturbance(problem: Problem, eta_1: float) -> Problem:
+    """`problem` with the disturbance bound `eta_1` (`eta_w = eta_1 + mismatch`)."""
+    checks.scalar("eta_1", eta_1, 0.0)
+    eta_w = jnp.asarray(eta_1 + _value(problem.mismatch), problem.params.eta_w.dtype)
+    return problem._replace(params=problem.params._replace(eta_w=eta_w), eta_1=float(eta_1))
+
+
+def _value(bound):
+    return np.asarray(bound.value if isinstance(bound, EstimatedBound) else bound, np.float64)
+
+
+def _is_float(a) -> bool:
+    return hasattr(a, "dtype") and jnp.issubdtype(a.dtype, jnp.floating) or isinstance(a, float)
+
+
+def _estimate(model, plant_model, mp, box, mismatch, eta_H, curvature, samples, seed):
+    """`(mismatch, eta_H, curvature)`: the given values, or sampled estimates over `box`."""
+    key = jax.random.key(seed)
+    if eta_H is None:
+        eta_H = hessian_bound(model, mp, box, key, samples)
+    if curvature is None:
+        curvature = hessian_block_bounds(model, mp, box, key, samples)
+    if mismatch is None:
+        mismatch = (
+            0.0
+            if plant_model is None
+            else mismatch_bound(plant_model, model, mp, box, key, samples)
+        )
+    for name, value in (("eta_H", eta_H), ("mismatch", mismatch)):
+        if not isinstance(value, EstimatedBound):
+            checks.scalar(name, value, 0.0)
+    if not isinstance(curvature, EstimatedBound):
+        checks.as_array("curvature", curvature, shape=(3,))
+        checks.nonnegative("curvature", curvature)
+    return mismatch, eta_H, curvature
+
+
+# Argument checks ----------------------------------------------------------------------
+
+
+def check_dtype(dtype):
+    """A floating dtype; float64 only with `jax_enable_x64`."""
+    try:
+        floating = jnp.issubdtype(jnp.dtype(dtype), jnp.floating)
+    except TypeError:
+        floating = False
+    if not floating:
+        raise TypeError(f"dtype: expected a floating dtype (jnp.float32/float64), got {dtype!r}")
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
+    return jnp.dtype(dtype)
+
+
+def _vector(name, value, n=None):
+    value = np.asarray(checks.as_array(name, value, ndim=1), np.float64)
+    if n is not None and value.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {value.shape}")
+    return value
+
+
+def _reference(name, value, n):
+    """A constant `(n,)` or trajectory `(T, n)` reference as `(T, n)` float64, finite."""
+    value = np.asarray(checks.as_array(name, value), np.float64)
+    if value.ndim == 1:
+        value = value[None]
+    if value.ndim != 2 or value.shape[1] != n or value.shape[0] < 1:
+        raise ValueError(f"{name}: expected shape ({n},) or (T, {n}), got {np.shape(value)}")
+    checks.finite(name, value)
+    return value
+
+
+def _rows(name, rows, nx, bounds):
+    if rows is None:
+        if bounds is None:
+            return tuple(range(nx))
+        finite = np.isfinite(bounds[0]) | np.isfinite(bounds[1])
+        return tuple(int(i) for i in np.nonzero(finite)[0])
+    if not isinstance(rows, tuple) or not all(isinstance(r, int) for r in rows):
+        raise TypeError(f"{name}: expected a tuple of ints, got {rows!r}")
+    if any(not 0 <= r < nx for r in rows) or len(set(rows)) != len(rows):
+        raise ValueError(f"{name}: expected distinct state indices in [0, {nx}), got {rows!r}")
+    return rows
+
+
+def _box(box, bounds, dtype) -> Box:
+    if box is None:
+        if not all(np.all(np.isfinite(b)) for b in bounds):
+            raise ValueError(
+                "box: some bounds are infinite; pass box=jaxmpc.Box(x_lower, x_upper, "
+                "u_lower, u_upper) with finite sampling ranges for the tube's bounds"
+            )
+        box = Box(*bounds)
+    if not isinstance(box, Box):
+        raise TypeError(f"box: expected a jaxmpc.Box, got {type(box).__name__}")
+    for field, b in zip(Box._fields, bounds, strict=True):
+        _vector(f"box.{field}", getattr(box, field), b.shape[0])
+    return Box(*(jnp.asarray(v, dtype) for v in box))
+
+
+def check_model(name, model, nx: int, nu: int, model_params, dtype) -> None:
+    """`model(x: (nx,), u: (nu,), p)` evaluates (abstractly) to `(nx,)` of `dtype`."""
+    checks.callable_(name, model)
+    x, u = jax.ShapeDtypeStruct((nx,), dtype), jax.ShapeDtypeStruct((nu,), dtype)
+    try:
+        out = jax.eval_shape(model, x, u, model_params)
+    except Exception as err:  # the user's model failed on inputs of the declared sizes
+        raise ValueError(
+            f"{name}(x, u, p) failed for x: ({nx},), u: ({nu},) of {dtype} (nx, nu are the "
+            f"lengths of x_lower and u_lower): {type(err).__name__}: {err}"
+        ) from err
+    shape, out_dtype = getattr(out, "shape", None), getattr(out, "dtype", None)
+    if shape != (nx,):
+        raise ValueError(
+            f"{name}(x, u, p) returned shape {shape} for x: ({nx},), u: ({nu},); expected "
+            f"({nx},), the next state (nx is the length of x_lower)"
+        )
+    if out_dtype != dtype:
+        raise TypeError(
+            f"{name}(x, u, p) returned dtype {out_dtype} for inputs of dtype {dtype}; expected "
+            f"{dtype} (cast constants and parameters to the state's dtype)"
+        )
+
+
+def check_problem(bounds, Q, R, horizon, delta, eta_1, samples, seed, nx, nu) -> None:
+    """Bounds ordered, weights of the right shape and definiteness, static sizes."""
+    checks.ordered("x_lower", bounds[0], "x_upper", bounds[1])
+    checks.ordered("u_lower", bounds[2], "u_upper", bounds[3], allow_inf=False)
+    for name, value in (("x_upper", bounds[1]), ("u_upper", bounds[3])):
+        lower = bounds[0] if name[0] == "x" else bounds[2]
+        if value.shape != lower.shape:
+            raise ValueError(f"{name}: expected shape {lower.shape}, got {value.shape}")
+    Q = checks.as_array("Q", Q)
+    R = checks.as_array("R", R)
+    if np.shape(Q) != (nx, nx):
+        raise ValueError(f"Q: expected shape ({nx}, {nx}) (nx = len(x_lower)), got {Q.shape}")
+    if np.shape(R) != (nu, nu):
+        raise ValueError(f"R: expected shape ({nu}, {nu}) (nu = len(u_lower)), got {R.shape}")
+    checks.semidefinite("Q", Q)
+    checks.semidefinite("R", R, definite=True)
+    checks.integer("horizon", horizon, 1)
+    checks.positive_float("delta", delta)
+    checks.scalar("eta_1", eta_1, 0.0)
+    checks.integer("bound_samples", samples, 1)
+    checks.integer("seed", seed, 0)
+
+
+__all__ = ["TERMINALS", "Problem", "setup", "with_disturbance", "check_model"]
