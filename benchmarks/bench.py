@@ -239,7 +239,9 @@ def ocp1_stage(problem, traj, count: int, repeats: int, casadi_cls):
 def jaxmpc_sequence(qps, nu, m, horizon):
     """Solve `qps` in order with `solve_qp`, each warm-started from the previous solution
     shifted by `m` stages (z and y_box by `nu` per stage, y by its rows per stage), as the
-    controllers do; returns `(zs, times_s, iterations)`. Compiled once before timing."""
+    controllers do; returns `(zs, times_s, iterations, accepted)` (`accepted`: whether the
+    warm active-set step passed its check, per warm solve). Compiled once before timing."""
+    from jaxmpc.solvers import _active_set, _scaling
     from jaxmpc.solvers.qp import QP, QPSolution, solve_qp
 
     cold = jax.jit(solve_qp)
@@ -247,7 +249,10 @@ def jaxmpc_sequence(qps, nu, m, horizon):
     as_qp = [QP(*(jnp.asarray(q[k]) for k in bi.QP_KEYS)) for q in qps]
     jax.block_until_ready(warm(as_qp[0], cold(as_qp[0])))
     rows = as_qp[0].C.shape[0] // horizon
-    zs, times, iters, prev = [], [], [], None
+    step_ok = jax.jit(
+        lambda q, w: _active_set.warm_step(_scaling.drop_huge_bounds(q), w.z, w.y, w.y_box, 1e-9).ok
+    )
+    zs, times, iters, prev, accepted = [], [], [], None, []
     for qp in as_qp:
         if prev is None:
             t0 = time.perf_counter()
@@ -262,13 +267,16 @@ def jaxmpc_sequence(qps, nu, m, horizon):
             )  # the shift is done on the device inside a controller: not timed here
             t0 = time.perf_counter()
             sol = jax.block_until_ready(warm(qp, w))
+            t1 = time.perf_counter()
+            accepted.append(bool(step_ok(qp, w)))  # untimed: did the active-set step pass?
+            t0 += time.perf_counter() - t1  # (subtract the untimed check)
         times.append(time.perf_counter() - t0)
         if int(sol.status) != 0:
             raise RuntimeError(f"solve_qp status {int(sol.status)} in the sequence")
         zs.append(np.asarray(sol.z))
         iters.append(int(sol.iterations))
         prev = sol
-    return zs, times, iters
+    return zs, times, iters, accepted
 
 
 def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
@@ -323,9 +331,9 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
     else:
         notes.append("benchmarks/qp.py unavailable: no cold single-QP peer rows")
     sequence, _ = bp.sequence_solvers()
-    totals, per, its = [], [], []
+    totals, per, its, acc = [], [], [], []
     for _ in range(repeats):
-        zs, ts, it = jaxmpc_sequence(qps, nu, m, N)
+        zs, ts, it, acc = jaxmpc_sequence(qps, nu, m, N)
         totals.append(sum(ts))
         per += ts[1:]  # the warm-started ones
         its += it[1:]
@@ -341,6 +349,7 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
                 **stats(totals),
                 "per_solve_median_s": float(np.median(per)),
                 "iterations_median": float(np.median(its)),
+                "active_set_accepted": f"{sum(acc)}/{len(acc)}",
                 "max_du": du,
                 "agree": bool(du <= AGREE_TOL),
             }

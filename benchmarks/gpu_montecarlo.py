@@ -3,7 +3,7 @@
     python benchmarks/gpu_montecarlo.py --samples 1000 --steps 300 --out DIR
 
 writes DIR/montecarlo-<platform>.{json,md}: per task and tube, the episodes with a joint-angle
-violation, clipped inputs, fallbacks and (certified tube) tube exceedances, with the device.
+violation, clipped inputs, fallbacks and (robust tube) tube exceedances, with the device.
 """
 
 import argparse
@@ -24,7 +24,7 @@ def main(argv=None):
     parser.add_argument("--eta1", type=float, default=0.001)
     parser.add_argument("--disturbance", default="sphere")
     parser.add_argument("--tasks", nargs="+", default=["reaching", "tracking"])
-    parser.add_argument("--tubes", nargs="+", default=["certified", "paper"])
+    parser.add_argument("--tubes", nargs="+", default=["robust", "paper"])
     parser.add_argument("--qp-method", default="ipm", choices=["ipm", "admm"])
     parser.add_argument("--qp-iterations", type=int, default=None)
     parser.add_argument("--out", default="benchmarks/results")

@@ -36,6 +36,7 @@ def parse(argv):
     p.add_argument("--admm-iters", type=int, default=400)
     p.add_argument("--variants", nargs="*", default=["block", "check20", "retries2", "mixed"])
     p.add_argument("--ipm-f32", action="store_true", help="also time the IPM in float32")
+    p.add_argument("--ipm-batch", type=int, default=None, help="IPM rows on this many states")
     p.add_argument("--tf32", action="store_true", help="leave JAX's default matmul precision")
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     return p.parse_args(argv)
@@ -159,19 +160,20 @@ def main(argv=None):
     ref, *_ = timed(ref_ipm, (params64, states[:k]), 0)
     refs = {"ipm_f64": np.asarray(ref[0])}
     f_admm = pipeline(spec, "admm", args.admm_iters)
+    for B in sorted(args.batches, reverse=True):  # the headline size first
+        case(f"admm_f32_b{B}", f_admm, params32, states[:B], jnp.float32, args.repeats)
     z64 = case("admm_f64", f_admm, params64, states, jnp.float64, args.repeats)
     if z64 is not None:
         refs["admm_f64_full"] = z64
-    for B in sorted(args.batches):
-        case(f"admm_f32_b{B}", f_admm, params32, states[:B], jnp.float32, args.repeats)
     for v in args.variants:
         f = pipeline(spec, "admm", args.admm_iters, VARIANTS[v])
         mixed = "compute_dtype" in VARIANTS[v]
         p, dt = (params64, jnp.float64) if mixed else (params32, jnp.float32)
         case(f"admm_{'mixed' if mixed else 'f32'}_{v}", f, p, states, dt, args.repeats)
-    case("ipm_f64", ref_ipm, params64, states, jnp.float64, 1)
+    ipm_states = states[: args.ipm_batch or bmax]
+    case("ipm_f64", ref_ipm, params64, ipm_states, jnp.float64, 1)
     if args.ipm_f32:
-        case("ipm_f32", ref_ipm, params32, states, jnp.float32, 1)
+        case("ipm_f32", ref_ipm, params32, ipm_states, jnp.float32, 1)
 
 
 def write(args, device, rows):

@@ -6,7 +6,7 @@
 Each world is the paper arm (`plants.mjx.paper_arm_plant`) with payload, joint damping and
 servo gain scaled by U(1 - spread, 1 + spread) (`randomize_params`), its own sensor-noise key
 and a noise level scaled the same way; all worlds run the paper's reaching task with the smooth
-MPC (m = 3, certified tube) on the kinematic model and the same seeded disturbance. Compilation
+MPC (m = 3, robust tube) on the kinematic model and the same seeded disturbance. Compilation
 is timed apart from the runs (first call vs the median of `--repeats`); the final position
 errors are checked finite before any timing is reported. Prints one JSON row and writes
 `OUT/mjx_batch-<platform>.json` and `.md`.

@@ -111,5 +111,6 @@ def main(argv=None):
     )
     return problem, compiled
 
+
 if __name__ == "__main__":
     main()

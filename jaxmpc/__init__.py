@@ -24,6 +24,7 @@ from .linearize import rollout as rollout
 
 # bounds
 from .bounds import Box as Box
+from .bounds import EstimatedBound as EstimatedBound
 from .bounds import hessian_block_bounds as hessian_block_bounds
 from .bounds import hessian_bound as hessian_bound
 from .bounds import lipschitz_constants as lipschitz_constants
@@ -33,6 +34,8 @@ from .bounds import taylor_remainder_bound as taylor_remainder_bound
 from .bounds import total_disturbance as total_disturbance
 
 # tube
+from .disturbance import DisturbanceBound as DisturbanceBound
+from .disturbance import largest_disturbance as largest_disturbance
 from .tube import Tube as Tube
 from .tube import robust_tube as robust_tube
 from .tube import closed_loop_curvature as closed_loop_curvature
@@ -55,12 +58,21 @@ from .solvers.qp import QPStatus as QPStatus
 from .solvers.qp import solve_qp as solve_qp
 
 # mpc
-from .mpc import MPCParams as MPCParams
-from .mpc import MPCSpec as MPCSpec
+from .spec import MPCParams as MPCParams
+from .spec import MPCSpec as MPCSpec
 from .mpc import OCPSolution as OCPSolution
 from .mpc import OCPStatus as OCPStatus
 from .mpc import solve_linear_ocp as solve_linear_ocp
 from .mpc import solve_nonlinear_ocp as solve_nonlinear_ocp
+from .terminal import TERMINALS as TERMINALS
+from .terminal import choose_terminal as choose_terminal
+
+# your own problem, set up in one call; value checks that act under jit
+from .checked import checked as checked
+from .checked import value_checks as value_checks
+from .problem import Problem as Problem
+from .problem import setup as setup
+from .problem import with_disturbance as with_disturbance
 
 # controllers
 from .control import Controller as Controller
@@ -96,6 +108,7 @@ __all__ = [
     "rollout",
     # bounds
     "Box",
+    "EstimatedBound",
     "hessian_block_bounds",
     "hessian_bound",
     "lipschitz_constants",
@@ -104,6 +117,8 @@ __all__ = [
     "taylor_remainder_bound",
     "total_disturbance",
     # tube
+    "DisturbanceBound",
+    "largest_disturbance",
     "Tube",
     "robust_tube",
     "closed_loop_curvature",
@@ -130,6 +145,14 @@ __all__ = [
     "OCPStatus",
     "solve_linear_ocp",
     "solve_nonlinear_ocp",
+    "TERMINALS",
+    "choose_terminal",
+    # your own problem
+    "checked",
+    "value_checks",
+    "Problem",
+    "setup",
+    "with_disturbance",
     # controllers
     "Controller",
     "StepInfo",

@@ -20,7 +20,7 @@ import functools
 import jax.numpy as jnp
 from jax.experimental import checkify
 
-from .mpc import MPCParams, MPCSpec
+from .spec import MPCParams, MPCSpec
 
 
 def value_checks(spec: MPCSpec, params: MPCParams, x0=None) -> None:

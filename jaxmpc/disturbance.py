@@ -24,9 +24,10 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import linearize_trajectory
-from .mpc import check_delay, cold_guess, linearize_guess, shift_guess, solve_nonlinear_ocp
+from .mpc import cold_guess, linearize_guess, shift_guess, solve_nonlinear_ocp
 from .ocp import Prediction
 from .problem import Problem, _value
+from .spec import check_delay
 from .tube import closed_loop_curvature, robust_tube
 
 

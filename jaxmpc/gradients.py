@@ -27,9 +27,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .mpc import MPCParams, MPCSpec, OCPSolution, solve_linear_ocp
+from .mpc import OCPSolution, solve_linear_ocp
 from .ocp import LQOCP, Prediction, condense, expand
 from .solvers.qp import QPSolution, solve_qp
+from .spec import MPCParams, MPCSpec
 
 __all__ = ["GradientCheck", "LQOCPSolution", "check_gradient", "ocp_solution", "solve_lqocp"]
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from . import _checks as checks
 from .bounds import Box, EstimatedBound, hessian_block_bounds, hessian_bound, mismatch_bound
-from .mpc import MPCParams, MPCSpec
+from .spec import MPCParams, MPCSpec
 from .terminal import TERMINALS, choose_terminal
 
 

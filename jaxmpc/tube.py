@@ -23,6 +23,11 @@ collects the disturbance, the plant/model mismatch and the linearization remaind
   disturbance-plus-mismatch bound for which the tube settles. The radii are a proof *given*
   their inputs: a tube is only as certain as `eta_w` and `c` (see `bounds`: sampled bounds are
   estimates).
+* `linear_support`: the tube and support tightening of EXACTLY linear error dynamics (no
+  remainder, no fixed point: it settles for every `eta_w`); `robust_support`: `robust_tube`
+  and its support tightening. Both build the transition stack once and reduce only its
+  `L (L + 1) / 2` nonzero blocks; the blocks' 2-norms come from a batched Jacobi eigenvalue
+  (`_jacobi`), one fused loop rather than one LAPACK call per block.
 * `terminal_radius`: the largest `eps` with `K x` inside the input box on `{x : ||x||_P <= eps}`.
 """
 
@@ -33,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from ._jacobi import MAX_SIZE, max_eigenvalue
 from ._linalg import safe_sqrt, spectral_norm
 
 
@@ -122,7 +128,18 @@ def _unit_radius(stack: jax.Array, projection) -> jax.Array:
     if projection is not None:
         blocks = jnp.einsum("pn,Pnm->Ppm", projection.astype(stack.dtype), blocks)
     zero = jnp.zeros((stack.shape[0],), stack.dtype)
-    return zero.at[k].add(spectral_norm(blocks), indices_are_sorted=True)
+    return zero.at[k].add(_block_norms(blocks), indices_are_sorted=True)
+
+
+def _block_norms(M: jax.Array) -> jax.Array:
+    """`||M||_2` of `M: (P, p, n)` blocks: `sqrt(lambda_max)` of the smaller Gram matrix by
+    batched Jacobi (`_jacobi`: one fused loop instead of `P` LAPACK calls) where it is at most
+    `MAX_SIZE` square, else `_linalg.spectral_norm`."""
+    p, n = M.shape[-2:]
+    if min(p, n) > MAX_SIZE:
+        return spectral_norm(M)
+    gram = M @ jnp.swapaxes(M, -1, -2) if p <= n else jnp.swapaxes(M, -1, -2) @ M
+    return safe_sqrt(max_eigenvalue(gram))
 
 
 def _unit_support(stack: jax.Array, directions) -> jax.Array:
@@ -295,7 +312,3 @@ def check_tube_call(Acl, projection=None, directions=None, **scalars) -> None:
             checks.as_array(name, value, shape=(None, n))
             checks.finite(name, value)
     checks.check_nonnegative(**{k: v for k, v in scalars.items() if v is not None})
-
-
-# Temporary: the old name, until the helpers' modules are renamed (removed before commit).
-certified_tube = robust_tube

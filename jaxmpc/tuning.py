@@ -3,7 +3,7 @@
 The objective is the mean of `loss(trajectory, params)` over a batch of disturbance sequences
 (`vmap` of `simulate.simulate`), a function of explicitly parametrized controller parameters
 `theta` (e.g. `TunableWeights`: log-diagonal weights and a log-scale of `eta_w`) mapped into
-`mpc.MPCParams`. Its gradient goes through the `lax.scan` of the closed loop, the controller's
+`spec.MPCParams`. Its gradient goes through the `lax.scan` of the closed loop, the controller's
 `lax.cond`, the condensed QP (implicit differentiation of the KKT, `qp.solve_qp`) and the DARE
 of the terminal weight (implicit, `lqr.solve_dare`).
 
@@ -32,9 +32,9 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from .control import Controller
-from .mpc import MPCParams
 from .plant import Plant
 from .simulate import Trajectory, sample_disturbance, simulate
+from .spec import MPCParams
 
 __all__ = [
     "TunableWeights",

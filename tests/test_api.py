@@ -6,6 +6,16 @@ import jaxmpc
 
 PUBLIC = {
     "AffineModel",
+    "DisturbanceBound",
+    "EstimatedBound",
+    "Problem",
+    "TERMINALS",
+    "checked",
+    "choose_terminal",
+    "largest_disturbance",
+    "setup",
+    "value_checks",
+    "with_disturbance",
     "Box",
     "Controller",
     "LQOCP",
@@ -76,3 +86,22 @@ def test_import_does_not_enable_x64():
     assert out.stdout.strip() == "False"
     assert importlib.import_module("jaxmpc").__version__
     assert jax.config.jax_enable_x64
+
+
+FACES = {
+    "jaxmpc.arm": {"arm_setup", "reaching_task", "tracking_task", "forward_kinematics", "Task"},
+    "jaxmpc.control": {"Controller", "StepInfo", "ideal_mpc", "smooth_mpc", "tightening"},
+    "jaxmpc.experiments": {"run_task", "seed_statistics", "markdown_table", "time_call"},
+    "jaxmpc.solvers": {"QP", "QPSolution", "QPStatus", "solve_qp", "solve_dare"},
+    "jaxmpc.validation": {"run_validation", "verdict_table", "verdict_summary", "Sizes"},
+}
+
+
+def test_subpackage_faces():
+    import importlib
+
+    for module_name, names in FACES.items():
+        module = importlib.import_module(module_name)
+        assert names <= set(module.__all__), (module_name, names - set(module.__all__))
+        for name in module.__all__:
+            assert getattr(module, name) is not None, (module_name, name)

@@ -48,6 +48,8 @@ def test_smooth_without_disturbance_and_unit_delay_equals_ideal(reaching, plant)
     np.testing.assert_allclose(smooth.us, ideal.us, atol=1e-6)
     np.testing.assert_allclose(smooth.xs, ideal.xs, atol=1e-6)
     assert not np.any(np.asarray(ideal.info.fallback))
+    assert not np.any(np.asarray(ideal.info.tube_proven))  # no tube, no claim
+    assert not np.any(np.asarray(smooth.info.tube_proven))
 
 
 def test_time_triggered_applies_each_plan_m_samples_late(reaching, plant):
@@ -138,6 +140,7 @@ def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching,
     radius = np.asarray(traj.info.tube_radius)
     assert np.all(deviation <= radius + 1e-12)
     assert np.max(deviation) > 0.1 * np.max(radius)  # the tube is not vacuous
+    assert np.all(np.asarray(traj.info.tube_proven))  # the arm's angle rows: the proven tube
 
 
 def test_vmap_over_disturbances_equals_loop(reaching, plant):
@@ -160,6 +163,7 @@ def test_float32_closed_loop_runs_in_float32(plant):
     )
     assert traj.us.dtype == jnp.float32
     assert np.all(np.isfinite(np.asarray(traj.us)))
+    assert np.all(np.asarray(traj.info.tube_proven))  # the exact-zero checks hold in float32
     assert float(np.linalg.norm(np.asarray(traj.xs[-1, :2]) - task.reference[0, :2])) < float(
         np.linalg.norm(task.x0[:2] - task.reference[0, :2])
     )

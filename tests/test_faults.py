@@ -124,7 +124,7 @@ def test_disturbances_just_above_the_bound(campaign):
     innovation = np.linalg.norm(xs[:, 9] - np.asarray(F(x8, u8)), axis=1)  # recomputed
     mismatch = np.linalg.norm(np.asarray(exact(x8, u8) - F(x8, u8)), axis=1)
     eta_w = float(params.eta_w)
-    clear = np.abs(innovation - eta_w) > 1e-12 * eta_w
+    clear = np.abs(innovation - eta_w) > 1e-5 * eta_w  # outside the rule's rounding slack
     np.testing.assert_array_equal(flagged[clear], (innovation > eta_w)[clear])
     np.testing.assert_allclose(np.asarray(traj.info.innovation)[:, 9], innovation, rtol=1e-9)
     certain = scales * campaign.eta_1 > eta_w + mismatch

@@ -24,9 +24,10 @@ from jaxmpc.control import ideal_mpc  # noqa: E402
 from jaxmpc.experiments import metrics  # noqa: E402
 from jaxmpc.experiments.paper import closed_loop  # noqa: E402
 from jaxmpc.linearize import rollout  # noqa: E402
-from jaxmpc.mpc import is_usable, reference_window, solve_nonlinear_ocp  # noqa: E402
+from jaxmpc.mpc import is_usable, solve_nonlinear_ocp  # noqa: E402
 from jaxmpc.ocp import Prediction  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
+from jaxmpc.spec import reference_window  # noqa: E402
 
 STEPS = 300
 

@@ -253,3 +253,137 @@ def test_status_vocabulary():
         assert (s.remedy == "") == (s == 0)
         if int(s) >= 5:
             assert s.name == CODES[int(s)][0]
+
+
+# The warm active-set path (solvers/_active_set.py): tried first when a warm start is given.
+warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
+
+
+def _shift(v, k):
+    """`v` advanced by one stage of `k` entries, zero-padded (the controllers' shift)."""
+    return jnp.concatenate([v[k:], jnp.zeros((k,), v.dtype)])
+
+
+def test_warm_path_loop_against_clarabel():
+    """A loop of OCP-shaped QPs whose target moves one stage per step, each warm-started from
+    the previous solution shifted by one stage: all SOLVED, equal to Clarabel, and most
+    accepted by the active-set step (0 interior point iterations)."""
+    d = ocp_qps(1, seed=4)
+    nu, n = 3, d["g"].shape[1]
+    rng = np.random.default_rng(4)
+    H = d["H"][0]
+    signal = np.repeat(0.4 * np.sin(0.15 * np.arange(n // nu + 12))[:, None], nu, 1)
+    signal = (signal + 0.05 * rng.normal(size=signal.shape)).reshape(-1)
+    prev, iters = None, []
+    for k in range(10):
+        dk = {key: v[0].copy() for key, v in d.items()}
+        dk["g"] = -H @ signal[k * nu : k * nu + n]
+        qp = to_qp(dk)
+        if prev is None:
+            sol = solve(qp)
+        else:
+            w = prev._replace(z=_shift(prev.z, nu), y=_shift(prev.y, nu))
+            sol = warm(qp, w._replace(y_box=_shift(prev.y_box, nu)))
+            iters.append(int(sol.iterations))
+        assert int(sol.status) == QPStatus.SOLVED
+        ref = clarabel_solve(*(dk[key] for key in KEYS))
+        np.testing.assert_allclose(np.asarray(sol.z), ref, atol=1e-6)
+        prev = sol
+    assert sum(i == 0 for i in iters) >= len(iters) // 2, iters
+
+
+def _wrong_active_sets(sol: QPSolution):
+    """Warm starts from `sol` with a wrong active set: signs flipped, the most active row
+    dropped, an inactive row with a finite upper side added."""
+    y = np.asarray(sol.y)
+    drop = y.copy()
+    drop[np.argmax(np.abs(y))] = 0.0
+    add = y.copy()
+    add[np.flatnonzero(y == 0)[0]] = 1.0
+    flipped = sol._replace(y=-sol.y, y_box=-sol.y_box)
+    return [flipped, sol._replace(y=jnp.asarray(drop)), sol._replace(y=jnp.asarray(add))]
+
+
+@pytest.fixture(scope="module")
+def ocp_case():
+    d = ocp_qps(2, seed=9)
+    qp, qp2 = to_qp(d, 0), to_qp(d, 0)._replace(g=to_qp(d, 0).g * 1.001)
+    return d, qp, qp2, solve(qp)
+
+
+def test_warm_path_accepts_and_falls_back(ocp_case):
+    d, qp, qp2, cold = ocp_case
+    assert np.sum(np.asarray(cold.y) != 0) > 0 and np.sum(np.asarray(cold.y) == 0) > 0
+    ref = clarabel_solve(*(np.asarray(getattr(qp2, k)) for k in KEYS))
+    w = warm(qp2, cold)  # same active set: accepted at once
+    assert int(w.status) == QPStatus.SOLVED and int(w.iterations) == 0
+    np.testing.assert_allclose(np.asarray(w.z), ref, atol=1e-7)
+    assert float(w.primal_residual) <= 1e-9 and float(w.dual_residual) <= 1e-9
+    # Rejected by the check (the interior point method then solves it; its own warm polish
+    # may still finish at iteration 0) or, at a degenerate vertex, still optimal: never wrong.
+    for bad in _wrong_active_sets(cold):
+        s = warm(qp2, bad)
+        assert int(s.status) == QPStatus.SOLVED
+        np.testing.assert_allclose(np.asarray(s.z), ref, atol=1e-6)
+
+
+def test_warm_path_rejects_wrong_sign_and_infeasible():
+    """Two warm starts whose active-set step is wrong in one way only: z0 forced to its upper
+    bound (feasible, complementary, box multiplier -1: wrong sign) and the active row
+    dropped (the dual holds, the row is violated). The check rejects both (and accepts the
+    right one); the IPM then solves."""
+    d = dict(H=np.eye(2), g=-np.ones(2), C=np.ones((1, 2)), l=np.array([-np.inf]),
+             u=np.ones(1), lb=-np.ones(2), ub=np.ones(2))  # fmt: skip
+    qp = to_qp(d)
+    ref = np.array([0.5, 0.5])  # the row z0 + z1 <= 1 is active (y = 0.5), the box is not
+    from jaxmpc.solvers._active_set import warm_step
+
+    cases = (([0.5], [0.0, 0.0], True), ([1.0], [1.0, 0.0], False), ([0.0], [0.0, 0.0], False))
+    for y, yb, accept in cases:
+        y, yb = jnp.asarray(y), jnp.asarray(yb)
+        step = warm_step(qp, jnp.zeros(2), y, yb, 1e-9)
+        assert bool(step.ok) == accept
+        s = warm(qp, QPSolution(jnp.zeros(2), y, yb, *solve(qp)[3:]))
+        assert int(s.status) == QPStatus.SOLVED
+        np.testing.assert_allclose(np.asarray(s.z), ref, atol=1e-7)
+
+
+def test_warm_path_float32(ocp_case):
+    """float32: from a clean active set (the float64 solution) the active-set step accepts;
+    from float32's own interior point solution (every multiplier nonzero, some active rows
+    too weak to tell) it may fall back; both SOLVED and near Clarabel."""
+    d, qp, qp2, cold = ocp_case
+    q32, q32b = (jax.tree.map(lambda x: x.astype(jnp.float32), q) for q in (qp, qp2))
+    ref = clarabel_solve(*(np.asarray(getattr(qp2, k)) for k in KEYS))
+    clean = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, cold)
+    for w0, iters in ((clean, 0), (solve(q32), None)):
+        w = warm(q32b, w0)
+        assert w.z.dtype == jnp.float32 and int(w.status) == QPStatus.SOLVED
+        assert iters is None or int(w.iterations) == iters
+        np.testing.assert_allclose(np.asarray(w.z), ref, atol=1e-3)  # KKT to 1.2e-5 relative
+
+
+def test_warm_path_vmap_and_grad(ocp_case):
+    d, qp, qp2, cold = ocp_case
+    bad = _wrong_active_sets(cold)[0]
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), cold, bad)
+    qps = jax.tree.map(lambda x: jnp.stack([x, x]), qp2)
+    sol = jax.jit(jax.vmap(lambda q, w: solve_qp(q, warm_start=w)))(qps, both)
+    assert np.all(np.asarray(sol.status) == QPStatus.SOLVED)
+    assert int(sol.iterations[0]) == 0
+    np.testing.assert_allclose(np.asarray(sol.z[0]), np.asarray(sol.z[1]), atol=1e-7)
+    v = jnp.asarray(np.random.default_rng(2).normal(size=qp.g.shape))
+
+    def f(g, w):
+        s = solve_qp(qp2._replace(g=g), warm_start=w)
+        return jnp.dot(v, s.z)  # not y: this vertex is degenerate (dependent active rows)
+
+    g_warm = jax.jit(jax.grad(f))(qp2.g, cold)
+    g_cold = jax.jit(jax.grad(lambda g: f(g, None)))(qp2.g)
+    np.testing.assert_allclose(np.asarray(g_warm), np.asarray(g_cold), rtol=1e-6, atol=1e-8)
+    # Batched, the interior point method runs alone (qp._solve_warm's vmap rule): same result.
+    g_b = jax.jit(jax.vmap(jax.grad(f), in_axes=(None, 0)))(qp2.g, both)
+    np.testing.assert_allclose(np.asarray(g_b[0]), np.asarray(g_warm), rtol=1e-6, atol=1e-8)
+    h = 1e-6
+    fd = (f(qp2.g + h * v, cold) - f(qp2.g - h * v, cold)) / (2 * h)
+    assert abs(jnp.vdot(g_warm, v) - fd) <= 1e-5 * max(1.0, abs(fd))

@@ -92,9 +92,7 @@ def test_primal_infeasible():
 
 def test_dual_infeasible():
     n = 4
-    qp = _box_qp(n)._replace(
-        H=jnp.zeros((n, n)), lb=jnp.full(n, -jnp.inf), ub=jnp.full(n, jnp.inf)
-    )
+    qp = _box_qp(n)._replace(H=jnp.zeros((n, n)), lb=jnp.full(n, -jnp.inf), ub=jnp.full(n, jnp.inf))
     qp = qp._replace(C=jnp.ones((2, n)) * jnp.array([[1.0], [0.0]]), l=-jnp.ones(2) * jnp.inf)
     assert int(single(qp).status) == QPStatus.DUAL_INFEASIBLE
 

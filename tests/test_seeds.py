@@ -33,5 +33,7 @@ def test_seed_statistics_aggregate_the_single_runs():
     assert len({m["accumulated_cost"] for m in singles}) == 3  # the seeds differ
     assert row["solves"] == sum(m["solves"] for m in singles) == 9
     assert sum(row["statuses"].values()) == row["solves"]
+    # The arm declares its exact angle rows: every smooth solve's tube is the proven one.
+    assert row["tube"] == "proven"
     (flat,) = statistics_table_rows(rows)
     assert flat["controller"] == "smooth" and "+-" in flat["accumulated_cost"]

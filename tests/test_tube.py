@@ -8,15 +8,18 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from jaxmpc._jacobi import max_eigenvalue
 from jaxmpc.arm import model as arm
 from jaxmpc.dynamics import euler
 from jaxmpc.linearize import linearize
 from jaxmpc.solvers.lqr import solve_dare
 from jaxmpc.tube import (
-    robust_tube,
+    linear_support,
     norm_radius,
     paper_radius,
     remainder_fixed_point,
+    robust_support,
+    robust_tube,
     spectral_radius,
     support_tightening,
     terminal_radius,
@@ -261,3 +264,53 @@ def test_terminal_radius_keeps_inputs_in_box_and_is_tight():
     r_star = eps * np.linalg.solve(P_r, K_r[i]) / np.sqrt(K_r[i] @ np.linalg.solve(P_r, K_r[i]))
     np.testing.assert_allclose(r_star @ P_r @ r_star, eps**2, rtol=1e-12)
     np.testing.assert_allclose(abs(K_r[i] @ r_star), u_bound[i], rtol=1e-12)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3, 5, 6])
+def test_jacobi_max_eigenvalue_against_scipy_and_its_derivative(p):
+    rng = np.random.default_rng(p)
+    M = np.concatenate(
+        [
+            rng.normal(size=(50, p, p + 2)),  # generic
+            np.eye(p, p + 2) + 1e-4 * rng.normal(size=(50, p, p + 2)),  # near-degenerate
+            1e-9 * rng.normal(size=(50, p, p + 2)),  # tiny
+            np.zeros((1, p, p + 2)),
+        ]
+    )
+    G = M @ np.swapaxes(M, -1, -2)
+    expected = np.array([scipy.linalg.eigvalsh(g)[-1] for g in G])
+    got = np.asarray(max_eigenvalue(jnp.asarray(G)))
+    np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-300)
+    # d lambda = v' dG v: against central differences on generic matrices.
+    dG = rng.normal(size=(50, p, p))
+    dG = dG + np.swapaxes(dG, -1, -2)
+    _, jvp = jax.jvp(max_eigenvalue, (jnp.asarray(G[:50]),), (jnp.asarray(dG),))
+    h = 1e-6
+    fd = (
+        np.array([scipy.linalg.eigvalsh(g)[-1] for g in G[:50] + h * dG])
+        - np.array([scipy.linalg.eigvalsh(g)[-1] for g in G[:50] - h * dG])
+    ) / (2 * h)
+    np.testing.assert_allclose(np.asarray(jvp), fd, rtol=1e-6, atol=1e-8)
+
+
+def test_shared_stack_functions_equal_the_separate_ones():
+    rng = np.random.default_rng(7)
+    L, n = 9, 4
+    Acl = jnp.asarray(np.eye(n) + 0.3 * rng.normal(size=(L, n, n)))
+    directions = jnp.asarray(rng.normal(size=(5, n)))
+    projection = jnp.eye(n)[1:3]
+    args = (1e-3, 0.4, 2.0)
+    tube, h = robust_support(Acl, *args, directions, projection)
+    expected = robust_tube(Acl, *args, projection)
+    for a, b in zip(tube, expected, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-14)
+    np.testing.assert_allclose(h, support_tightening(Acl, tube.eta, directions), rtol=1e-14)
+    lin, h_lin = linear_support(Acl, 2e-3, directions, projection)
+    assert bool(lin.settled) and float(lin.eta) == 2e-3 and np.isinf(float(lin.eta_w_max))
+    np.testing.assert_allclose(lin.radius, norm_radius(Acl, 2e-3, projection), rtol=1e-14)
+    np.testing.assert_allclose(h_lin, support_tightening(Acl, 2e-3, directions), rtol=1e-14)
+    # The norms against explicit products and numpy's 2-norm.
+    Phi = _explicit_phi(np.asarray(Acl))
+    for k in range(L + 1):
+        expected_r = 2e-3 * sum(np.linalg.norm(Phi[k][s][1:3], 2) for s in range(k))
+        np.testing.assert_allclose(lin.radius[k], expected_r, rtol=1e-13)

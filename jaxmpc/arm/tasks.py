@@ -20,9 +20,25 @@ import numpy as np
 from .. import _checks as checks
 from ..bounds import Box
 from ..dynamics import euler, rk4
-from ..mpc import MPCParams, MPCSpec
 from ..problem import setup
-from . import model as arm
+from ..spec import MPCParams, MPCSpec
+from .model import (
+    NX,
+    PAPER_DELTA,
+    PAPER_HORIZON,
+    PAPER_LENGTHS,
+    ArmParams,
+    arm_box,
+    exact_step,
+    feasible_inverse_kinematics,
+    joint_space_lqr,
+    paper_limits,
+    paper_params,
+    paper_weights,
+    planar_tip,
+    state_from_angles,
+    vector_field,
+)
 
 START_ANGLES = (math.pi - math.atan(2.0), math.pi - math.atan(0.5), math.atan(1.0 / 3.0))
 GOAL_ANGLES = (math.pi - math.atan(2.0), math.atan(0.5), math.atan(3.0))
@@ -40,14 +56,14 @@ class Task(NamedTuple):
 
 
 def _state(theta, params):
-    return np.asarray(arm.state_from_angles(jnp.asarray(theta, jnp.float64), params))
+    return np.asarray(state_from_angles(jnp.asarray(theta, jnp.float64), params))
 
 
-def reaching_task(steps: int = 300, horizon: int = arm.PAPER_HORIZON, lengths=None) -> Task:
+def reaching_task(steps: int = 300, horizon: int = PAPER_HORIZON, lengths=None) -> Task:
     """Reach (2, 6) from (0, 4) in `steps` samples. With other link `lengths` the task keeps
     the paper's start and goal ANGLES (positions follow from those links)."""
     checks.integer("steps", steps, 1), checks.integer("horizon", horizon, 1)
-    params = arm.paper_params() if lengths is None else arm.ArmParams(jnp.asarray(lengths))
+    params = paper_params() if lengths is None else ArmParams(jnp.asarray(lengths))
     x0 = _state(START_ANGLES, params)
     goal = _state(GOAL_ANGLES, params)
     reference = np.tile(goal, (steps + horizon + 1, 1))
@@ -68,27 +84,27 @@ def tracking_path(s: np.ndarray) -> np.ndarray:
 
 def tracking_task(
     steps: int = 300,
-    horizon: int = arm.PAPER_HORIZON,
+    horizon: int = PAPER_HORIZON,
     duration: float = 20.0,
-    delta: float = arm.PAPER_DELTA,
+    delta: float = PAPER_DELTA,
 ) -> Task:
     """Track the quarter circle and oblique line over `duration` s, sampled every `delta`."""
     checks.integer("steps", steps, 1), checks.integer("horizon", horizon, 1)
     checks.positive_float("duration", duration), checks.positive_float("delta", delta)
-    params, limits = arm.paper_params(), arm.paper_limits()
+    params, limits = paper_params(), paper_limits()
     times = np.arange(steps + horizon + 1) * delta
     points = tracking_path(np.clip(times / duration, 0.0, 1.0))
     theta = np.asarray(START_ANGLES)
     reference = []
     for point in points:
-        theta = arm.feasible_inverse_kinematics(point, params, limits, near=theta)
+        theta = feasible_inverse_kinematics(point, params, limits, near=theta)
         reference.append(_state(theta, params))
     reference = np.asarray(reference)
     return Task("tracking", reference[0], reference, steps, tracking_path(np.linspace(0, 1, 200)))
 
 
 def make_task(
-    name: str, steps: int = 300, horizon: int = arm.PAPER_HORIZON, delta=arm.PAPER_DELTA, **kwargs
+    name: str, steps: int = 300, horizon: int = PAPER_HORIZON, delta=PAPER_DELTA, **kwargs
 ) -> Task:
     """`reaching_task` or `tracking_task` (at sampling interval `delta`) by name."""
     if name == "reaching":
@@ -110,19 +126,19 @@ class ArmSetup(NamedTuple):
 def arm_setup(
     reference: np.ndarray,
     eta_1: float = 0.001,
-    horizon: int = arm.PAPER_HORIZON,
-    delta: float = arm.PAPER_DELTA,
+    horizon: int = PAPER_HORIZON,
+    delta: float = PAPER_DELTA,
     nominal: str = "rk4",
     dtype=jnp.float64,
     bound_samples: int = 20_000,
     seed: int = 0,
-    lengths=arm.PAPER_LENGTHS,
+    lengths=PAPER_LENGTHS,
 ) -> ArmSetup:
     """The paper's MPC problem for a reference `(T_ref, 5)` (links `lengths`, default the
     paper's).
 
     The nominal model is the RK4 (or Euler) discretization of the kinematic model; the plant
-    is `arm.exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` (and its Hessian
+    is `exact_step`. `eta_w = eta_1 + sup ||plant - model||` and `eta_H` (and its Hessian
     blocks) are estimated by
     `bounds` over the constraint box (10% margin). Float64 needs `jax_enable_x64`.
     """
@@ -132,17 +148,17 @@ def arm_setup(
     if not eta_1 >= 0:
         raise ValueError(f"eta_1 must be >= 0, got {eta_1!r}")
     reference = np.asarray(reference)
-    if reference.ndim != 2 or reference.shape[1] != arm.NX:
-        raise ValueError(f"reference must have shape (T, {arm.NX}), got {reference.shape}")
+    if reference.ndim != 2 or reference.shape[1] != NX:
+        raise ValueError(f"reference must have shape (T, {NX}), got {reference.shape}")
     check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths)
-    limits = arm.paper_limits()
-    Q, R = arm.paper_weights()
-    model_params = arm.ArmParams(jnp.asarray(lengths, dtype))
-    F = (rk4 if nominal == "rk4" else euler)(arm.vector_field, delta)
-    box = Box(*arm.arm_box(limits, model_params))
+    limits = paper_limits()
+    Q, R = paper_weights()
+    model_params = ArmParams(jnp.asarray(lengths, dtype))
+    F = (rk4 if nominal == "rk4" else euler)(vector_field, delta)
+    box = Box(*arm_box(limits, model_params))
 
     def terminal(x_ref, mp, Q, R):
-        return arm.joint_space_lqr(x_ref[2:], mp, Q, R, delta)
+        return joint_space_lqr(x_ref[2:], mp, Q, R, delta)
 
     big = 1e6  # the unbounded position rows are not constraint rows (state_rows)
     problem = setup(
@@ -158,7 +174,7 @@ def arm_setup(
         delta=delta,
         eta_1=eta_1,
         model_params=model_params,
-        plant_model=arm.exact_step(delta),
+        plant_model=exact_step(delta),
         box=box,
         state_rows=(2, 3, 4),
         nonlinear_rows=(2, 3, 4),
@@ -193,7 +209,7 @@ def check_reference_reachable(reference, lengths, tol: float = 1e-6) -> None:
             f"beyond the arm's reach l1 + l2 + l3 = {reach:.6g}"
         )
     theta = ref[:, 2:5]
-    fk = arm.planar_tip(theta, l)
+    fk = planar_tip(theta, l)
     gap = np.linalg.norm(fk - ref[:, :2], axis=1)
     bad = gap > tol * reach
     if np.any(bad):
@@ -207,7 +223,7 @@ def check_reference_reachable(reference, lengths, tol: float = 1e-6) -> None:
 
 def check_arm_setup(reference, eta_1, horizon, delta, dtype, bound_samples, seed, lengths):
     """Arguments of `tasks.arm_setup`; the reference is checked against the links `lengths`."""
-    checks.as_array("reference", reference, shape=(None, arm.NX))
+    checks.as_array("reference", reference, shape=(None, NX))
     if np.shape(reference)[0] < 1:
         raise ValueError("reference: expected at least one row, got shape (0, 5)")
     checks.scalar("eta_1", eta_1, 0.0)

@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 
 from .. import _checks as checks
-from ..mpc import MPCParams, MPCSpec, check_initial_state, check_params
 from ..ocp import shift_solution
 from ..solvers.qp import QPSolution
+from ..spec import MPCParams, MPCSpec, check_initial_state, check_params
 
 
 class StepInfo(NamedTuple):

@@ -13,16 +13,10 @@ import jax
 import jax.numpy as jnp
 
 from ..linearize import rollout
-from ..mpc import (
-    MPCSpec,
-    check_spec,
-    cold_guess,
-    is_usable,
-    shift_guess,
-    solve_nonlinear_ocp,
-)
+from ..mpc import cold_guess, is_usable, shift_guess, solve_nonlinear_ocp
 from ..ocp import Prediction
 from ..solvers.qp import QPSolution
+from ..spec import MPCSpec, check_spec
 from .base import (
     Controller,
     Monitor,

@@ -16,10 +16,7 @@ import jax.numpy as jnp
 
 from ..linearize import rollout
 from ..mpc import (
-    MPCSpec,
     OCPStatus,
-    check_delay,
-    check_spec,
     cold_guess,
     is_usable,
     linearize_guess,
@@ -29,6 +26,7 @@ from ..mpc import (
 )
 from ..ocp import Prediction, shift_solution, zero_solution
 from ..solvers.qp import QPSolution
+from ..spec import MPCSpec, check_delay, check_spec
 from .base import (
     Controller,
     Monitor,
@@ -97,7 +95,6 @@ def smooth_mpc(
     """
     check_spec(spec)
     check_delay(delay, spec.horizon)
-    tube = "robust" if tube == "certified" else tube  # TEMPORARY old name, removed before commit
     if tube not in TUBES:
         raise ValueError(f"tube must be one of {TUBES}, got {tube!r}")
     if not isinstance(converge, bool):

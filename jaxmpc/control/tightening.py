@@ -8,6 +8,15 @@ bounds the deviation by `tube.robust_tube` (remainder fixed point) and tightens 
 row and input by its support function (`tube.support_tightening`); `"paper"` uses the paper's
 radius `tube.paper_radius` on the angle rows; `"none"` does not tighten.
 
+The paper's tube is a reconstruction: the paper leaves its use in OCP 2 open. Here it is one
+radius `(lam^m - 1) / (lam - 1) eta` for all stages of the plan, with `lam` the spectral
+radius of the open-loop `A` of the plan's first stage and `eta = eta_w` (disturbance plus
+mismatch) in place of the paper's `eta_1 + eta_2` (its `eta_2` makes the tube vacuous, see the
+README), subtracted from the angle bounds and, times `||K_i||`, from the inputs. The paper's
+initial-set constraint `x(t_{k+1}|t_k) in X_w(x*(t_k), m)` is replaced, for every tube, by
+fixing the plan's nominal start at the prediction `x*(t_k + m | t_k)`: the tube then starts
+at the measurement, not at the plan.
+
 Proven or estimated. Where `spec.linear_rows` (rows `I` whose nominal dynamics are declared
 exactly affine in `(x_I, u)` and equal to the plant's up to the disturbance) covers
 `spec.state_rows` and the rows the tube bounds, `tightening` checks at run time, on exact
@@ -30,8 +39,8 @@ import jax
 import jax.numpy as jnp
 
 from ..linearize import AffineModel, linearize_trajectory
-from ..mpc import MPCParams, MPCSpec
 from ..ocp import Prediction
+from ..spec import MPCParams, MPCSpec
 from ..tube import (
     closed_loop_curvature,
     linear_support,
@@ -96,15 +105,15 @@ def tightening(
     dtype = plan_model.A.dtype
     rows = jnp.asarray(spec.state_rows)
     zeros_x, zeros_u = jnp.zeros((N, nx), dtype), jnp.zeros((N, nu), dtype)
-    _no_claim = (jnp.bool_(True), jnp.bool_(False))
+    no_claim = (jnp.bool_(True), jnp.bool_(False))
     if tube == "none":
-        return Tightening(zeros_x, zeros_u, jnp.zeros((N + 1,), dtype), *_no_claim)
+        return Tightening(zeros_x, zeros_u, jnp.zeros((N + 1,), dtype), *no_claim)
     if tube == "paper":
         lam = spectral_radius(plan_model.A[0])
         r = paper_radius(lam, params.eta_w, max(m, 1))
         x_tight = zeros_x.at[:, rows].set(r)
         u_tight = zeros_u + r * jnp.linalg.norm(K, axis=1)
-        return Tightening(x_tight, u_tight, jnp.full((N + 1,), r, dtype), *_no_claim)
+        return Tightening(x_tight, u_tight, jnp.full((N + 1,), r, dtype), *no_claim)
     models, gains = [plan_model], [K]
     if m > 0:
         models.insert(0, linearize_trajectory(spec.model, gap_xs[:-1], gap_us, params.model))

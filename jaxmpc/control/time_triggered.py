@@ -13,17 +13,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..mpc import (
-    MPCSpec,
-    check_delay,
-    check_spec,
-    is_usable,
-    safe_inputs,
-    shift_guess,
-    solve_nonlinear_ocp,
-)
+from ..mpc import is_usable, shift_guess, solve_nonlinear_ocp
 from ..ocp import shift_solution, zero_solution
 from ..solvers.qp import QPSolution
+from ..spec import MPCSpec, check_delay, check_spec, safe_inputs
 from .base import (
     Controller,
     Monitor,

@@ -32,7 +32,7 @@ def cmd_demo(args):
     from .paper import CONTROLLERS, run_task, table_one
     from .plots import task_figure
     from .realtime import solve_seconds
-    from .seeds import seed_statistics, statistics_table_rows, status_counts
+    from .seeds import seed_statistics, statistics_table_rows, status_counts, tube_basis
 
     dtype = args.precision
     report = progress_printer(args.quiet)
@@ -62,6 +62,7 @@ def cmd_demo(args):
                         f"{name} {count}"
                         for name, count in status_counts(run.trajectory.info).items()
                     ),
+                    "tube": tube_basis(run.trajectory.info),
                     "per_solve_ms": 1e3 * run.timing["per_solve_s"],
                     "whole_run_s": run.timing["whole_run_s"],
                     "compile_s": run.timing["compile_s"],
@@ -69,9 +70,9 @@ def cmd_demo(args):
             )
         if task_name == "reaching":
             report("reaching: single solves, timed alone")
-            ocp1 = solve_seconds("time-triggered", setup, task)  # the ideal's solve too
-            single = {"ideal": ocp1, "time-triggered": ocp1}
-            single["smooth"] = solve_seconds("smooth", setup, task)
+            ocp1 = solve_seconds("time-triggered", setup, task, probes=4, repeats=3)
+            single = {"ideal": ocp1, "time-triggered": ocp1}  # the same OCP 1 solve
+            single["smooth"] = solve_seconds("smooth", setup, task, probes=4, repeats=3)
             timing_rows = table_one(runs, single)
         if args.seeds > 0:
             seed_rows += seed_statistics(

@@ -37,7 +37,7 @@ def tracking_errors(traj: Trajectory, reference, rows=None) -> np.ndarray:
 
 
 def plant_metrics(traj: Trajectory, params, delta: float, rows=None, tolerance=0.05) -> dict:
-    """Metrics of one episode of any plant (`params` an `mpc.MPCParams`; the references are
+    """Metrics of one episode of any plant (`params` an `spec.MPCParams`; the references are
     `params.reference` and, where it has one, `params.u_ref`). `rows`: the state rows the
     tracking error measures (default all). Constraint violations are over every state row
     with a finite bound and every input."""
@@ -94,7 +94,7 @@ def settling_time(errors, delta: float, tolerance: float = 0.05) -> float:
 
 
 def episode_metrics(traj: Trajectory, reference, params, delta: float) -> dict:
-    """The metrics table row of one episode (`params` an `mpc.MPCParams`)."""
+    """The metrics table row of one episode (`params` an `spec.MPCParams`)."""
     Q, R = np.asarray(params.Q), np.asarray(params.R)
     errors = position_errors(traj, reference)
     x_viol = constraint_violation(

@@ -112,7 +112,7 @@ def constraint_monte_carlo(
         "max_state_violation": worst,
         "episodes_with_input_clipped": input_bad,
         "episodes_with_fallback": fallback,
-        "episodes_tube_exceeded": tube_exceeded if tube in ("robust", "certified") else None,
+        "episodes_tube_exceeded": tube_exceeded if tube == "robust" else None,
         "qp_method": qp_method,
         "qp_iterations": spec.qp_iterations,
         "seconds": seconds,

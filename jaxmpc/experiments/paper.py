@@ -14,9 +14,9 @@ import jax.numpy as jnp
 from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
 from ..control import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
-from ..mpc import MPCSpec
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import Trajectory, sample_disturbance, simulate
+from ..spec import MPCSpec
 from .metrics import episode_metrics
 from .report import time_call
 

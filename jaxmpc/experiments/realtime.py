@@ -27,7 +27,7 @@ def solve_seconds(controller_name: str, setup, task, probes: int = 8, repeats: i
     controller), at `probes` states along an ideal-free smooth-MPC closed loop."""
     spec, params = setup.spec, setup.params
     plant = analytic_arm_plant(spec.delta)
-    steps = task.reference.shape[0] - spec.horizon - 1
+    steps = min(task.reference.shape[0] - spec.horizon - 1, 60)  # probes from the first 6 s
     w = jnp.zeros((steps, 5), params.Q.dtype)
     traj = closed_loop(smooth_mpc(spec, 1), plant)(jnp.asarray(task.x0), w, params)
     index = np.linspace(0, steps - 1, probes).astype(int)

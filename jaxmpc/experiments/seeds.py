@@ -36,6 +36,20 @@ def status_counts(info) -> dict[str, int]:
     return {OCPStatus(int(c)).name: int(n) for c, n in zip(codes, counts, strict=True)}
 
 
+def tube_basis(info) -> str:
+    """What the tube of an episode rests on: "proven" (every solve's tightening checked the
+    declared exact structure, `StepInfo.tube_proven`), "estimated" (sampled bounds), "proven k
+    of n", or "no tube" (no radius anywhere: the ideal and time-triggered MPC, `tube="none"`)."""
+    solved = np.asarray(info.solved, dtype=bool)
+    if not np.any(np.asarray(info.tube_radius) > 0):
+        return "no tube"
+    proven = int(np.sum(np.asarray(info.tube_proven, dtype=bool) & solved))
+    total = int(np.sum(solved))
+    if proven == total:
+        return "proven"
+    return "estimated" if proven == 0 else f"proven {proven} of {total}"
+
+
 def summarize(values) -> dict:
     """Mean, sample standard deviation, minimum and maximum of `values` (floats)."""
     v = np.asarray(values, dtype=float)
@@ -56,7 +70,8 @@ def seed_statistics(
     progress=None,
 ) -> list[dict]:
     """One row per controller: `{task, controller, delay, seeds, <metric>: {mean, std, min,
-    max} for STATISTIC_KEYS, statuses: {name: count}, solves}` over seeds `0..seeds-1`.
+    max} for STATISTIC_KEYS, statuses: {name: count}, solves, tube: what the tube rests on
+    (`tube_basis`)}` over seeds `0..seeds-1`.
 
     `loops` is `run_task`'s cache of compiled closed loops (shared, so the demo compiles each
     loop once)."""
@@ -77,16 +92,18 @@ def seed_statistics(
             loops[key] = closed_loop(controller, plant)
         if progress is not None:
             progress(f"{task_name}: {controller.name}, {seeds} seeds")
-        per_seed, statuses = [], {}
+        per_seed, statuses, bases = [], {}, set()
         for seed in range(seeds):
             w = sample_disturbance(jax.random.key(seed), disturbance, eta_1, steps, arm.NX, dtype)
             traj = loops[key](x0, w, setup.params)
             per_seed.append(episode_metrics(traj, task.reference, setup.params, setup.spec.delta))
+            bases.add(tube_basis(traj.info))
             for status, count in status_counts(traj.info).items():
                 statuses[status] = statuses.get(status, 0) + count
         row = {"task": task_name, "controller": name, "delay": controller.delay, "seeds": seeds}
         row.update({k: summarize([m[k] for m in per_seed]) for k in STATISTIC_KEYS})
         row["statuses"] = dict(sorted(statuses.items()))
+        row["tube"] = " / ".join(sorted(bases))
         row["solves"] = int(sum(m["solves"] for m in per_seed))
         rows.append(row)
     return rows
@@ -101,5 +118,6 @@ def statistics_table_rows(rows: list[dict]) -> list[dict]:
             s = r[k]
             out[k] = f"{s['mean']:.4g} +- {s['std']:.2g} [{s['min']:.4g}, {s['max']:.4g}]"
         out["solve statuses"] = ", ".join(f"{n} {c}" for n, c in r["statuses"].items())
+        out["tube"] = r["tube"]
         flat.append(out)
     return flat

@@ -9,3 +9,14 @@ from .qp import QP as QP
 from .qp import QPSolution as QPSolution
 from .qp import QPStatus as QPStatus
 from .qp import solve_qp as solve_qp
+
+__all__ = [
+    "QP",
+    "QPSolution",
+    "QPStatus",
+    "RiccatiSolution",
+    "RiccatiStatus",
+    "reduced_lqr",
+    "solve_dare",
+    "solve_qp",
+]

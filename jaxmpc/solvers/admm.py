@@ -34,7 +34,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import _admm_ops as ops
+import jaxmpc.solvers._admm_ops as ops
+
+from ._contract import QPSolution, attach_derivatives
 
 Array = jax.Array
 SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, NUMERICAL_ERROR = range(5)
@@ -328,7 +330,6 @@ def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
 def solve_qp_admm(qp, warm_start=None, max_iter: int = 4000, tol: float = 1e-9, options=None):
     """:func:`solve` returning a :class:`~jaxmpc.solvers.qp.QPSolution` with the shared
     implicit derivative (``qp`` validated; ``warm_start``: a ``QPSolution`` or ``None``)."""
-    from .qp import QPSolution, _attach_derivatives
 
     m = qp.C.shape[0]
     dtype = qp.g.dtype
@@ -341,7 +342,7 @@ def solve_qp_admm(qp, warm_start=None, max_iter: int = 4000, tol: float = 1e-9, 
         )
         warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in (z0, y0))
     z, y, act, status, it, pres, dres = solve(data, warm, max_iter, tol, options)
-    z, y = _attach_derivatives(qp, z, lax.stop_gradient(y), act[0], act[1])
+    z, y = attach_derivatives(qp, z, lax.stop_gradient(y), act[0], act[1])
     return QPSolution(
         z=z,
         y=y[:m],

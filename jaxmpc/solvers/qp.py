@@ -57,6 +57,12 @@ Termination (relative, ``tol`` floored at ``100 eps`` of the dtype):
   hard instances of ``tests/test_qp_hard.py``, finite data never gave it);
 * MAX_ITER otherwise.  ``z`` is the last iterate and is meaningful only when SOLVED.
 
+Warm start. With ``warm_start``, the warm active set is tried first by
+:func:`._active_set.warm_step` (one Cholesky factorization, an exact KKT check at ``tol``); only
+where the check fails does the interior point method run (``lax.cond``). Under ``vmap`` a cond
+would run both branches, so the batched rule (``jax.custom_batching.custom_vmap``) runs the
+interior point method alone, as before the step existed.
+
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
 solution: with ``a`` the active rows, ``K = [[H, A_a'], [A_a, 0]]`` and
@@ -74,57 +80,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import _ipm, _scaling
+import jaxmpc.solvers._active_set as _active_set
+import jaxmpc.solvers._ipm as _ipm
+import jaxmpc.solvers._scaling as _scaling
+
+from ._contract import QP, QPSolution, attach_derivatives
+from .admm import solve_qp_admm
 from .status import QPStatus
 
 __all__ = ["QP", "QPSolution", "QPStatus", "solve_qp"]
 
 Array = jax.Array
-
-
-class QP(NamedTuple):
-    """One convex QP (a pytree; batch with ``jax.vmap``).
-
-    Attributes:
-      H: (n, n) symmetric positive semidefinite Hessian.
-      g: (n,) linear cost.
-      C: (m, n) general constraint rows (``m`` may be 0).
-      l: (m,) lower bounds of ``C z``; may contain ``-inf``.
-      u: (m,) upper bounds of ``C z``; may contain ``+inf``; ``l == u`` is an equality.
-      lb: (n,) lower bounds of ``z``; may contain ``-inf``.
-      ub: (n,) upper bounds of ``z``; may contain ``+inf``.
-    """
-
-    H: Array
-    g: Array
-    C: Array
-    l: Array
-    u: Array
-    lb: Array
-    ub: Array
-
-
-class QPSolution(NamedTuple):
-    """Result of :func:`solve_qp`.
-
-    Attributes:
-      z: (n,) primal solution.
-      y: (m,) multipliers of the rows ``C``: positive where ``C z = u`` is active, negative where
-        ``C z = l`` is active; ``H z + g + C'y + y_box = 0``.
-      y_box: (n,) multipliers of the box, same sign convention.
-      status: int32 scalar, a :class:`QPStatus` value.
-      iterations: int32 scalar, interior point iterations taken.
-      primal_residual: scalar, ``max`` constraint violation of ``z`` (inf-norm).
-      dual_residual: scalar, ``||H z + g + C'y + y_box||_inf``.
-    """
-
-    z: Array
-    y: Array
-    y_box: Array
-    status: Array
-    iterations: Array
-    primal_residual: Array
-    dual_residual: Array
 
 
 _FIELDS = ("H", "g", "C", "l", "u", "lb", "ub")
@@ -177,38 +143,6 @@ def _validate(qp: QP, warm_start: QPSolution | None, max_iter, tol) -> QP:
     return QP(*(jnp.asarray(arrs[k], dtype) for k in _FIELDS))
 
 
-@jax.custom_jvp
-def _attach_derivatives(qp: QP, z, y, act_lo, act_hi):
-    """Identity on ``(z, y)``; its JVP is the implicit derivative of the active-set KKT."""
-    del qp, act_lo, act_hi
-    return z, y
-
-
-@_attach_derivatives.defjvp
-def _attach_derivatives_jvp(primals, tangents):
-    qp, z, y, act_lo, act_hi = primals
-    dqp = tangents[0]
-    H, _, C, _, _, _, _ = qp
-    n, m = z.shape[0], C.shape[0]
-    dtype = z.dtype
-    Hs = 0.5 * (H + H.T)
-    act = (act_lo > 0) | (act_hi > 0)
-    a = act.astype(dtype)
-    A = jnp.concatenate([C, jnp.eye(n, dtype=dtype)])
-    delta = float(jnp.finfo(dtype).eps) ** 0.75
-    K = jnp.block([[Hs, A.T * a], [a[:, None] * A, -jnp.diag((1.0 - a) + delta * a)]])
-    ya = a * y
-    dH, dg, dC = dqp.H, dqp.g, dqp.C
-    d_lo = jnp.concatenate([dqp.l, dqp.lb])
-    d_hi = jnp.concatenate([dqp.u, dqp.ub])
-    db = jnp.where(act_hi > 0, d_hi, d_lo)
-    dF_z = 0.5 * (dH + dH.T) @ z + dg + dC.T @ ya[:m]
-    dF_y = a * (jnp.concatenate([dC @ z, jnp.zeros((n,), dtype)]) - db)
-    sol = jnp.linalg.solve(K, -jnp.concatenate([dF_z, dF_y]))
-    dz, dy = sol[:n], a * sol[n:]
-    return (z, y), (dz, dy)
-
-
 def solve_qp(
     qp: QP,
     *,
@@ -225,8 +159,11 @@ def solve_qp(
         problem (the OCP's) solves to ~1e-5; an ill-conditioned one (the hard instances:
         scaled, degenerate, LPs) often ends at MAX_ITER, but a definite status (SOLVED,
         infeasible) was never wrong there (``tests/test_qp_hard.py``).
-      warm_start: a previous :class:`QPSolution` of a problem with the same shapes; its
-        ``z, y, y_box`` seed the iterate (slacks and multipliers pushed 1e-2 into the interior).
+      warm_start: a previous :class:`QPSolution` of a problem with the same shapes. Unbatched,
+        its active set (the multipliers' signs) is tried first (:mod:`._active_set`: one
+        factorization and a KKT check to ``tol`` in the given units; accepted: SOLVED with 0
+        iterations); where the check fails, and always under ``vmap``, its ``z, y, y_box``
+        seed the interior point method (slacks and multipliers pushed 1e-2 into the interior).
       max_iter: static iteration limit.
       tol: static relative tolerance on primal/dual residuals and the duality gap; floored at
         ``100 * eps`` of the dtype (about 1.2e-5 in float32).
@@ -243,34 +180,85 @@ def solve_qp(
         raise ValueError(f"method: expected 'ipm' or 'admm', got {method!r}")
     qp = _validate(qp, warm_start, max_iter, tol)
     if method == "admm":
-        from . import admm
-
-        return admm.solve_qp_admm(qp, warm_start, max_iter, tol)
+        return solve_qp_admm(qp, warm_start, max_iter, tol)
     qp = _scaling.drop_huge_bounds(qp)
     m = qp.C.shape[0]
-    dtype = qp.g.dtype
-    data, sc = _scaling.equilibrate(jax.tree.map(lax.stop_gradient, qp))
-    warm = None
-    if warm_start is not None:
+    data = jax.tree.map(lax.stop_gradient, qp)
+    if warm_start is None:
+        out = _solve_ipm(data, None, max_iter, tol)
+    else:
+        dtype = qp.g.dtype
         w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
-        w = [lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w]
-        z0, y0, yb0 = _scaling.scale_warm(sc, *w)
-        warm = (z0, jnp.concatenate([y0, yb0]))
-    st = _ipm.solve(_ipm.setup(data), warm, max_iter, tol)
-    status = jnp.where(st.status == _ipm.RUNNING, QPStatus.MAX_ITER, st.status)
-    z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
-    y = jnp.concatenate([y_row, y_box])
-    p_res, d_res = _residuals(qp, z, y_row, y_box)
-    z, y = _attach_derivatives(qp, z, lax.stop_gradient(y), st.act[0], st.act[1])
+        w = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
+        out = _solve_warm(data, w, max_iter, tol)
+    z, y = attach_derivatives(
+        qp, out.z, jnp.concatenate([out.y, out.y_box]), out.act_lo, out.act_hi
+    )
     return QPSolution(
         z=z,
         y=y[:m],
         y_box=y[m:],
-        status=status.astype(jnp.int32),
-        iterations=st.iterations,
-        primal_residual=p_res,
-        dual_residual=d_res,
+        status=out.status,
+        iterations=out.iterations,
+        primal_residual=out.primal_residual,
+        dual_residual=out.dual_residual,
     )
+
+
+class _Result(NamedTuple):
+    """One branch's answer (no derivatives yet); ``act_lo, act_hi: (m + n,)``."""
+
+    z: Array
+    y: Array
+    y_box: Array
+    status: Array
+    iterations: Array
+    primal_residual: Array
+    dual_residual: Array
+    act_lo: Array
+    act_hi: Array
+
+
+def _solve_warm(qp: QP, warm, max_iter: int, tol: float) -> _Result:
+    """One problem: the warm active-set step, the interior point method only where its check
+    fails (``lax.cond``). Batched (``vmap``), a cond would run both branches for every
+    member, so the batched rule runs the interior point method alone (its first polish tries
+    the same warm active set): vmapped throughput stays as without the step."""
+
+    @jax.custom_batching.custom_vmap
+    def run(qp, warm):
+        ws = _active_set.warm_step(qp, *warm, tol)
+        fast = _Result(
+            ws.z, ws.y, ws.y_box, jnp.asarray(QPStatus.SOLVED, jnp.int32),
+            jnp.zeros((), jnp.int32), ws.primal_residual, ws.dual_residual, ws.act_lo, ws.act_hi,
+        )  # fmt: skip
+        return lax.cond(ws.ok, lambda: fast, lambda: _solve_ipm(qp, warm, max_iter, tol))
+
+    @run.def_vmap
+    def _run_batched(axis_size, in_batched, qp, warm):
+        in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+        out = jax.vmap(lambda q, w: _solve_ipm(q, w, max_iter, tol), in_axes=in_axes)(qp, warm)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return run(qp, warm)
+
+
+def _solve_ipm(qp: QP, warm, max_iter: int, tol: float) -> _Result:
+    """The interior point method on the equilibrated ``qp`` (huge bounds dropped, no
+    gradients); ``warm`` is ``None`` or ``(z, y, y_box)`` in the units of ``qp``."""
+    m = qp.C.shape[0]
+    data, sc = _scaling.equilibrate(qp)
+    if warm is not None:
+        z0, y0, yb0 = _scaling.scale_warm(sc, *warm)
+        warm = (z0, jnp.concatenate([y0, yb0]))
+    st = _ipm.solve(_ipm.setup(data), warm, max_iter, tol)
+    status = jnp.where(st.status == _ipm.RUNNING, QPStatus.MAX_ITER, st.status)
+    z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
+    p_res, d_res = _residuals(qp, z, y_row, y_box)
+    return _Result(
+        z, y_row, y_box, status.astype(jnp.int32), st.iterations, p_res, d_res,
+        st.act[0], st.act[1],
+    )  # fmt: skip
 
 
 def _residuals(qp: QP, z, y, y_box):

@@ -40,10 +40,10 @@ from ..dynamics import rk4
 from ..linearize import linearize_trajectory, rollout
 from ..simulate import sample_disturbance
 from ..tube import (
-    robust_tube,
     closed_loop_curvature,
     norm_radius,
     paper_radius,
+    robust_tube,
     spectral_radius,
     transition_stack,
     tube_is_consistent,
