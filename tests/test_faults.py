@@ -109,11 +109,11 @@ def test_disturbances_just_above_the_bound(campaign):
     # The detection rule is `innovation = ||x - F(x_prev, u_prev)|| > eta_w`: a disturbance
     # larger than eta_1 is certain to be seen only when ||w|| > eta_w + ||plant - F|| there
     # (triangle inequality); between eta_1 and that it may pass unseen. One disturbance per
-    # episode, just above eta_1 (scales 1.001-1.3), after sample 8, no other fault.
+    # episode, just above eta_1 (scales 1 + 1e-9 to 1.3), after sample 8, no other fault.
     params, spec = campaign.setup.params, campaign.setup.spec
     x0s, ws, f = _batch(campaign, 2)
     f = jax.tree.map(lambda a, c: jnp.broadcast_to(c, a.shape), f, no_faults(STEPS))
-    scales = np.linspace(1.001, 1.3, BATCH)
+    scales = np.linspace(1.0 + 1e-9, 1.3, BATCH)
     f = f._replace(disturbance_scale=f.disturbance_scale.at[:, 8].set(jnp.asarray(scales)))
     traj = campaign.loop(x0s, ws, f, params)
     xs, us = np.asarray(traj.xs), np.asarray(traj.us)
