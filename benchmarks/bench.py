@@ -239,19 +239,24 @@ def ocp1_stage(problem, traj, count: int, repeats: int, casadi_cls):
 def jaxmpc_sequence(qps, nu, m, horizon):
     """Solve `qps` in order with `solve_qp`, each warm-started from the previous solution
     shifted by `m` stages (z and y_box by `nu` per stage, y by its rows per stage), as the
-    controllers do; returns `(zs, times_s, iterations, accepted)` (`accepted`: whether the
-    warm active-set step passed its check, per warm solve). Compiled once before timing."""
-    from jaxmpc.solvers import _active_set, _scaling
-    from jaxmpc.solvers.qp import QP, QPSolution, solve_qp
+    controllers do; returns `(zs, times_s, iterations, accepted)` (`accepted`: per warm solve,
+    the active-set round whose candidate passed the check, 0 where all were rejected and the
+    interior point method ran). Compiled once before timing."""
+    from jaxmpc.solvers import _active_set_iter, _scaling
+    from jaxmpc.solvers.qp import QP, WARM_ROUNDS, QPSolution, solve_qp
 
     cold = jax.jit(solve_qp)
     warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
     as_qp = [QP(*(jnp.asarray(q[k]) for k in bi.QP_KEYS)) for q in qps]
     jax.block_until_ready(warm(as_qp[0], cold(as_qp[0])))
     rows = as_qp[0].C.shape[0] // horizon
-    step_ok = jax.jit(
-        lambda q, w: _active_set.warm_step(_scaling.drop_huge_bounds(q), w.z, w.y, w.y_box, 1e-9).ok
-    )
+
+    def rounds_run(q, w):  # active-set rounds until accepted (0: rejected, IPM)
+        q = _scaling.drop_huge_bounds(q)
+        ws, k = _active_set_iter.solve_rounds(q, w.y, w.y_box, 1e-9, WARM_ROUNDS)
+        return jnp.where(ws.ok, k, 0)
+
+    step_ok = jax.jit(rounds_run)
     zs, times, iters, prev, accepted = [], [], [], None, []
     for qp in as_qp:
         if prev is None:
@@ -268,7 +273,7 @@ def jaxmpc_sequence(qps, nu, m, horizon):
             t0 = time.perf_counter()
             sol = jax.block_until_ready(warm(qp, w))
             t1 = time.perf_counter()
-            accepted.append(bool(step_ok(qp, w)))  # untimed: did the active-set step pass?
+            accepted.append(int(step_ok(qp, w)))  # untimed: rounds to acceptance (0: rejected)
             t0 += time.perf_counter() - t1  # (subtract the untimed check)
         times.append(time.perf_counter() - t0)
         if int(sol.status) != 0:
@@ -349,7 +354,8 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
                 **stats(totals),
                 "per_solve_median_s": float(np.median(per)),
                 "iterations_median": float(np.median(its)),
-                "active_set_accepted": f"{sum(acc)}/{len(acc)}",
+                "active_set_accepted": f"{sum(a > 0 for a in acc)}/{len(acc)}",
+                "active_set_first_round": f"{sum(a == 1 for a in acc)}/{len(acc)}",
                 "max_du": du,
                 "agree": bool(du <= AGREE_TOL),
             }

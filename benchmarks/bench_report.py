@@ -245,6 +245,8 @@ def render(results) -> str:
             ("min", ms("min_s")),
             ("max", ms("max_s")),
             ("per solve ms", ms("per_solve_median_s")),
+            ("active set accepted", "active_set_accepted"),
+            ("in round 1", "active_set_first_round"),
             ("agree", "agree"),
             ("ratio to best peer", "ratio_to_best_peer"),
         ],

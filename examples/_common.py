@@ -49,7 +49,8 @@ def compare(problem, plant, x0, steps, delay, eta_1, rows=None, compiled=None, s
     results = {}
     for name in CONTROLLERS:
         traj = compiled[name](problem.params, ws)
-        results[name] = plant_metrics(traj, problem.params, problem.spec.delta, rows)
+        metrics = plant_metrics(traj, problem.params, problem.spec.delta, rows)
+        results[name] = {"steps": steps, **metrics}
     bound = largest_disturbance(problem, delay) if bound is None else bound
     return results, bound
 

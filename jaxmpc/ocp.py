@@ -107,12 +107,11 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     # Only the symmetric part of a weight enters the cost.
     ocp = ocp._replace(Q=_sym(ocp.Q), R=_sym(ocp.R), P=_sym(ocp.P))
     X_free, S = prediction_matrices(ocp.model, ocp.x0)
-    S_flat = S.reshape(N * nx, N * nu)
     W = jnp.broadcast_to(ocp.Q, (N, nx, nx)).at[N - 1].set(ocp.P)
+    H = 2.0 * (_hessian(A, B, W, S) + jnp.kron(jnp.eye(N, dtype=B.dtype), ocp.R))
+    H = 0.5 * (H + H.T)
     WS = jnp.einsum("kij,kjm->kim", W, S.reshape(N, nx, N * nu)).reshape(N * nx, N * nu)
     Rbar_U = (ocp.u_ref @ ocp.R.T).reshape(-1)
-    H = 2.0 * (S_flat.T @ WS + jnp.kron(jnp.eye(N, dtype=B.dtype), ocp.R))
-    H = 0.5 * (H + H.T)
     dx = (X_free - ocp.x_ref[1:]).reshape(-1)
     g = 2.0 * (WS.T @ dx - Rbar_U)
     idx = jnp.asarray(rows)
@@ -120,6 +119,31 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     l = (ocp.x_lower[:, idx] - X_free[:, idx]).reshape(-1)
     u = (ocp.x_upper[:, idx] - X_free[:, idx]).reshape(-1)
     return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
+
+
+def _hessian(A, B, W, S):
+    """``S' W S: (N nu, N nu)`` from its block structure: block ``(i, j)``, ``i <= j``, is
+    ``S_ji' Pt_j B_j`` with ``Pt_j = W_j + A_{j+1}' Pt_{j+1} A_{j+1}`` (``Pt_{N-1} = W_{N-1}``),
+    since ``S_ki = Phi_kj S_ji`` for ``i <= j <= k``. ``A: (N, nx, nx)``, ``B: (N, nx, nu)``,
+    ``W: (N, nx, nx)``, ``S: (N, nx, N, nu)``. About ``N`` times fewer flops than the dense
+    product ``S'(W S)``, whose 150 x 90 x 90 matmul was the largest cost of a smooth-MPC
+    period besides the QP (~0.2 ms of ~0.4 ms for the condensing, on the 2-core CPU)."""
+    N, nx, nu = B.shape
+
+    def back(P_next, inputs):
+        A_next, W_k = inputs
+        P_k = W_k + A_next.T @ P_next @ A_next
+        return P_k, P_k
+
+    A_next = jnp.concatenate([A[1:], jnp.zeros_like(A[:1])])
+    _, Pt = jax.lax.scan(back, jnp.zeros((nx, nx), A.dtype), (A_next, W), reverse=True)
+    U = jnp.einsum("jxia,jxb->iajb", S, Pt @ B)  # block (i, j) for i <= j; zero for i > j
+    block = jnp.arange(N)
+    upper = (block[:, None] < block[None, :])[:, None, :, None]
+    diag = (block[:, None] == block[None, :])[:, None, :, None]
+    U_strict = jnp.where(upper, U, 0.0)
+    H = U_strict + jnp.transpose(U_strict, (2, 3, 0, 1)) + jnp.where(diag, U, 0.0)
+    return H.reshape(N * nu, N * nu)
 
 
 def expand(ocp: LQOCP, z: jax.Array) -> Prediction:

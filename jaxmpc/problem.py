@@ -93,7 +93,21 @@ def setup(
     """The MPC problem of `model` (module docstring). `spec_options` go to `MPCSpec`
     (`qp_iterations`, `qp_method`, `sqp_iterations`, ...). `terminal` is one of
     `terminal.TERMINALS` or an `MPCSpec.lqr` function of your own. Float64 needs
-    `jax_enable_x64`."""
+    `jax_enable_x64`.
+
+    Examples:
+        A linear model: its curvature bounds are exactly zero, so they are given, not sampled.
+
+        >>> import jax, jax.numpy as jnp, jaxmpc
+        >>> def model(x, u, p):  # a double integrator, delta = 0.1
+        ...     return jnp.array([x[0] + 0.1 * x[1], x[1] + 0.1 * u[0]])
+        >>> problem = jaxmpc.setup(
+        ...     model, x_ref=jnp.zeros(2), x_lower=-jnp.ones(2), x_upper=jnp.ones(2),
+        ...     u_lower=-jnp.ones(1), u_upper=jnp.ones(1), Q=jnp.eye(2), R=jnp.eye(1),
+        ...     horizon=3, delta=0.1, eta_1=1e-3, mismatch=0.0, eta_H=0.0, curvature=jnp.zeros(3))
+        >>> problem.terminal, problem.label, problem.spec.horizon
+        ('dare', 'given', 3)
+    """
     dtype = check_dtype(dtype)
     bounds = [_vector(n, v) for n, v in (("x_lower", x_lower), ("x_upper", x_upper))]
     bounds += [_vector(n, v) for n, v in (("u_lower", u_lower), ("u_upper", u_upper))]

@@ -31,6 +31,9 @@ from .linearize import linearize
 from .solvers.lqr import RiccatiSolution, reduced_lqr, solve_dare
 
 TERMINALS = ("auto", "dare", "reduced", "weight", "none")
+"""The terminal choices of `choose_terminal` and `setup`: the DARE, the LQR on the
+controllable subspace, a given weight, none, or `"auto"` (the first of these that solves at
+the goal)."""
 
 
 def _jacobians(model, x, u_eq, model_params):

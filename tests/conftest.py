@@ -1,13 +1,28 @@
 """Test configuration: every test runs in float64 (the library itself never flips this).
 
-Compiled programs are cached on disk, so tests that build the same controller again (and later
-runs) skip XLA compilation.
+Compilation is most of the suite's time. Two things cut it:
+
+* Compiled programs are cached on disk, so tests that build the same controller again (and later
+  runs) skip XLA compilation.
+* The CPU backend compiles with the legacy fusion emitters and without LLVM's optimization
+  passes (`CODEGEN_FLAGS`): about a third of the compile time for the same programs. These flags
+  change how XLA turns the (unchanged) HLO into machine code, not what it computes: results
+  differ at rounding level, which moves solver iterates within their tolerances.
+  `tests/test_codegen.py` runs a closed loop with XLA's default code generation in a
+  subprocess and compares it with the one compiled here. Set
+  `JAXMPC_TEST_DEFAULT_CODEGEN=1` to run the whole suite with the defaults instead.
 """
 
 import os
 from pathlib import Path
 
-import jax
+CODEGEN_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+if os.environ.get("JAXMPC_TEST_DEFAULT_CODEGEN") != "1":
+    # Read when the backend starts (first computation), so setting it here, before any test
+    # runs, is enough; user flags are kept.
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {CODEGEN_FLAGS}".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 _cache = os.environ.get(

@@ -15,6 +15,9 @@ from jaxmpc.control import StepFault
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import no_faults
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_bad_inputs")
+
 HORIZON = 5
 
 

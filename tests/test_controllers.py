@@ -6,45 +6,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _arm import BATCH, GROUP, HORIZON, STEPS, batched, controller, init, loop, plant, reaching, x0
 
-from jaxmpc import mpc
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
-from jaxmpc.control import ideal_mpc, smooth_mpc, time_triggered_mpc
+from jaxmpc.control import smooth_mpc, time_triggered_mpc
 from jaxmpc.experiments import metrics
-from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
-from jaxmpc.experiments.paper import closed_loop
-from jaxmpc.plants.analytic import analytic_arm_plant
+from jaxmpc.experiments.montecarlo import disturbance_batch
 from jaxmpc.simulate import sample_disturbance, simulate
 
-HORIZON, STEPS = 10, 24
-
-
-@pytest.fixture(scope="module")
-def reaching():
-    task = tasks.reaching_task(STEPS, HORIZON)
-    setup = tasks.arm_setup(task.reference, horizon=HORIZON, bound_samples=2000)
-    return task, setup
-
-
-@pytest.fixture(scope="module")
-def plant():
-    return analytic_arm_plant(arm.PAPER_DELTA)
+# Shares the compiled closed loops of `_arm`: one worker runs the group.
+pytestmark = pytest.mark.xdist_group(GROUP)
 
 
 def _zero_w(steps=STEPS):
     return jnp.zeros((steps, arm.NX))
 
 
-def test_smooth_without_disturbance_and_unit_delay_equals_ideal(reaching, plant):
+def test_smooth_without_disturbance_and_unit_delay_equals_ideal():
     # With w = 0 the prediction x*(t+1|t) is exact (up to the RK4-vs-exact mismatch, ~1e-11),
     # so solving OCP 1 for t+1 ahead of time gives the plan the ideal MPC finds at t+1.
-    task, setup = reaching
-    x0 = jnp.asarray(task.x0)
-    ideal = closed_loop(ideal_mpc(setup.spec), plant)(x0, _zero_w(), setup.params)
-    smooth = closed_loop(smooth_mpc(setup.spec, 1, "none", converge=True), plant)(
-        x0, _zero_w(), setup.params
-    )
+    _, setup = reaching()
+    ideal = loop("ideal")(x0(), _zero_w(), setup.params)
+    smooth = loop("smooth-converged", 1, "none")(x0(), _zero_w(), setup.params)
     np.testing.assert_allclose(smooth.us, ideal.us, atol=1e-6)
     np.testing.assert_allclose(smooth.xs, ideal.xs, atol=1e-6)
     assert not np.any(np.asarray(ideal.info.fallback))
@@ -52,31 +36,16 @@ def test_smooth_without_disturbance_and_unit_delay_equals_ideal(reaching, plant)
     assert not np.any(np.asarray(smooth.info.tube_proven))
 
 
-def test_time_triggered_applies_each_plan_m_samples_late(reaching, plant):
-    task, setup = reaching
+def test_time_triggered_applies_each_plan_m_samples_late():
+    _, setup = reaching()
     m = 4
-    x0 = jnp.asarray(task.x0)
-    traj = closed_loop(time_triggered_mpc(setup.spec, m), plant)(x0, _zero_w(), setup.params)
+    traj = loop("time-triggered", m)(x0(), _zero_w(), setup.params)
     us = np.asarray(traj.us)
     np.testing.assert_array_equal(us[:m], 0.0)  # safe default until the first plan arrives
-    first = mpc.solve_nonlinear_ocp(
-        setup.spec, setup.params, x0, mpc.cold_guess(setup.spec, setup.params, x0), 0
-    )
+    first = init("ideal")(x0(), setup.params)  # OCP 1 at x0 from the cold guess
     np.testing.assert_allclose(us[m : 2 * m], np.asarray(first.plan.us[:m]), atol=1e-7)
     solved = np.asarray(traj.info.solved)
     np.testing.assert_array_equal(np.nonzero(solved)[0], np.arange(0, STEPS, m))
-
-
-def test_smooth_first_period_applies_the_offline_plan(reaching, plant):
-    task, setup = reaching
-    x0 = jnp.asarray(task.x0)
-    controller = smooth_mpc(setup.spec, 3)
-    state = controller.init(x0, setup.params)
-    u, state2, info = jax.jit(controller.step)(state, x0, setup.params)
-    # x = x*(t_0): the feedback term vanishes and u = v_0 of the offline plan.
-    np.testing.assert_allclose(u, state.next.nominal.us[0], atol=1e-12)
-    assert bool(info.solved) and int(info.status) == 0
-    assert int(state2.t) == 1
 
 
 def _same_types(a, b, name):
@@ -86,37 +55,38 @@ def _same_types(a, b, name):
         assert getattr(u, "weak_type", False) == getattr(v, "weak_type", False), name
 
 
-def test_step_keeps_state_types_and_the_second_tick_does_not_recompile(reaching):
+def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
     # Every controller carries its plan's QP solution as the next warm start: the state keeps
     # one tree structure and dtype, so the jitted step is traced once.
-    task, setup = reaching
-    x0 = jnp.asarray(task.x0)
-    for controller in (
-        ideal_mpc(setup.spec),
-        time_triggered_mpc(setup.spec, 2),
-        smooth_mpc(setup.spec, 2),
-    ):
+    _, setup = reaching()
+    for name, delay in (("ideal", None), ("time-triggered", 2), ("smooth", 2)):
+        made = controller(name, delay)
         traces = []
 
-        def step(state, x, params, controller=controller, traces=traces):
+        def step(state, x, params, made=made, traces=traces):
             traces.append(1)
-            return controller.step(state, x, params)
+            return made.step(state, x, params)
 
         jitted = jax.jit(step)
-        state = controller.init(x0, setup.params)
-        _, first, info = jitted(state, x0, setup.params)
-        _same_types(state, first, controller.name)
-        u, second, _ = jitted(first, x0 + 1e-3, setup.params)
+        state = init(name, delay)(x0(), setup.params)
+        u0, first, info = jitted(state, x0(), setup.params)
+        _same_types(state, first, name)
+        u, second, _ = jitted(first, x0() + 1e-3, setup.params)
         jax.block_until_ready(u)
-        _same_types(first, second, controller.name)
-        assert len(traces) == 1, controller.name
-        if controller.name == "ideal":
+        _same_types(first, second, name)
+        assert len(traces) == 1, name
+        if name == "ideal":
             # The first tick re-solves init's problem, warm-started from its exact solution:
             # the polish of that active set is accepted, no interior point iteration.
             assert int(info.qp_iterations) == 0 and int(info.iterations) <= 2
             np.testing.assert_allclose(first.plan.us, state.plan.us, atol=1e-7)
             np.testing.assert_allclose(first.qp.z, first.plan.us.reshape(-1), atol=1e-12)
-        if controller.name.startswith("smooth"):
+        if name == "smooth":
+            # The first period applies the offline plan: at x = x*(t_0) the feedback term
+            # vanishes and u = v_0.
+            np.testing.assert_allclose(u0, state.next.nominal.us[0], atol=1e-12)
+            assert bool(info.solved) and int(info.status) == 0
+            assert int(first.t) == 1
             # The carried QP solution is the stored plan's.
             assert not bool(info.fallback)
             plan = first.next
@@ -124,13 +94,12 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile(reaching)
 
 
 @pytest.mark.slow
-def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching, plant):
-    task, setup = reaching
+def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance():
+    _, setup = reaching()
     eta_1 = 0.003
     params = setup.params._replace(eta_w=jnp.asarray(eta_1 + setup.mismatch))
-    loop = batched_closed_loop(smooth_mpc(setup.spec, 3, "robust"), plant)
-    ws = disturbance_batch(jax.random.key(1), "bang_bang", eta_1, 8, STEPS)
-    traj = loop(jnp.asarray(task.x0), ws, params)
+    ws = disturbance_batch(jax.random.key(1), "bang_bang", eta_1, BATCH, STEPS)
+    traj = batched("smooth", 3)(x0(), ws, params)
     thetas = np.asarray(traj.xs)[:, :, 2:]
     lower, upper = np.asarray(params.x_lower)[2:], np.asarray(params.x_upper)[2:]
     assert np.all(thetas >= lower - 1e-12) and np.all(thetas <= upper + 1e-12)
@@ -143,22 +112,20 @@ def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance(reaching,
     assert np.all(np.asarray(traj.info.tube_proven))  # the arm's angle rows: the proven tube
 
 
-def test_vmap_over_disturbances_equals_loop(reaching, plant):
-    task, setup = reaching
-    controller = smooth_mpc(setup.spec, 3)
-    ws = disturbance_batch(jax.random.key(2), "sphere", 0.001, 3, STEPS)
-    x0 = jnp.asarray(task.x0)
-    batch = batched_closed_loop(controller, plant)(x0, ws, setup.params)
-    single = closed_loop(controller, plant)
+def test_vmap_over_disturbances_equals_loop():
+    _, setup = reaching()
+    ws = disturbance_batch(jax.random.key(2), "sphere", 0.001, BATCH, STEPS)
+    batch = batched("smooth", 3)(x0(), ws, setup.params)
+    single = loop("smooth", 3)
     for i in range(3):
-        np.testing.assert_allclose(batch.xs[i], single(x0, ws[i], setup.params).xs, atol=1e-10)
+        np.testing.assert_allclose(batch.xs[i], single(x0(), ws[i], setup.params).xs, atol=1e-10)
 
 
-def test_float32_closed_loop_runs_in_float32(plant):
+def test_float32_closed_loop_runs_in_float32():
     task = tasks.reaching_task(12, HORIZON)
     setup = tasks.arm_setup(task.reference, horizon=HORIZON, dtype=jnp.float32, bound_samples=500)
     x0 = jnp.asarray(task.x0, jnp.float32)
-    traj = jax.jit(lambda w: simulate(smooth_mpc(setup.spec, 3), plant, x0, w, setup.params))(
+    traj = jax.jit(lambda w: simulate(smooth_mpc(setup.spec, 3), plant(), x0, w, setup.params))(
         jnp.zeros((12, arm.NX), jnp.float32)
     )
     assert traj.us.dtype == jnp.float32
@@ -178,8 +145,7 @@ def test_delay_samples(seconds, delta, expected):
 
 
 def test_delay_validation():
-    task = tasks.reaching_task(5, HORIZON)
-    setup = tasks.arm_setup(task.reference, horizon=HORIZON, bound_samples=200)
+    _, setup = reaching()
     with pytest.raises(ValueError, match="delay"):
         smooth_mpc(setup.spec, 0)
     with pytest.raises(ValueError, match="delay"):

@@ -20,6 +20,7 @@ from jaxmpc.mpc import OCPStatus
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 pytestmark = pytest.mark.slow
+EXAMPLES_RUN = ("torque_arm", "unicycle")
 
 
 def _run(name):
@@ -44,7 +45,11 @@ def _levels(lines):
     return sorted({r["eta_1"] for r in lines if "controller" in r})
 
 
-@pytest.fixture(scope="module", params=["torque_arm", "unicycle"])
+# One worker per example: its fixture (the example's run, most of the cost) is then built once.
+@pytest.fixture(
+    scope="module",
+    params=[pytest.param(n, marks=pytest.mark.xdist_group(f"example-{n}")) for n in EXAMPLES_RUN],
+)
 def nonlinear(request):
     return _run(request.param)
 
@@ -80,9 +85,11 @@ def test_above_the_bound_is_tube_unsettled(nonlinear):
 
 
 def test_bad_values_under_jit_are_statuses(nonlinear):
-    module, problem, compiled, _, _ = nonlinear
+    module, problem, compiled, lines, _ = nonlinear
     p = problem.params
-    ws = jnp.zeros((4, module.plant().nx), p.Q.dtype)
+    # The loops' own disturbance shape, so the compiled loops are reused, not recompiled.
+    steps = _rows(lines, _levels(lines)[0])["smooth"]["steps"]
+    ws = jnp.zeros((steps, module.plant().nx), p.Q.dtype)
     negative = compiled["smooth"](p._replace(eta_w=jnp.asarray(-1e-3, p.eta_w.dtype)), ws)
     assert set(negative.info.status[negative.info.solved].tolist()) == {OCPStatus.TUBE_UNSETTLED}
     crossed = p._replace(u_lower=p.u_upper + 0.1)
@@ -103,6 +110,7 @@ def test_integer_and_mismatched_x0_raise(nonlinear):
         jax.jit(controller.init)(x0.astype(jnp.float32), problem.params)
 
 
+@pytest.mark.xdist_group("example-mjcf_arm")
 def test_mjcf_arm(mjcf):
     _, problem, _, lines, text = mjcf
     assert "locked ('shoulder_pan_joint', 'wrist_2_joint', 'wrist_3_joint')" in text

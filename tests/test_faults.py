@@ -20,6 +20,9 @@ from jaxmpc.experiments import faults
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import no_faults, sample_disturbance, simulate
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_faults")
+
 STEPS, HORIZON, BATCH = 20, 10, 64
 
 
@@ -136,7 +139,9 @@ def test_disturbances_just_above_the_bound(campaign):
 @pytest.mark.slow
 def test_nan_model_gives_failure_status_and_safe_inputs(campaign):
     params = campaign.setup.params
-    bad = params._replace(model=params.model._replace(lengths=jnp.full(3, jnp.nan)))
+    # Same dtype and (not weak) type as the finite lengths: the compiled loop is reused.
+    nan_lengths = jnp.full_like(params.model.lengths, jnp.nan)
+    bad = params._replace(model=params.model._replace(lengths=nan_lengths))
     x0s, ws, f = _batch(campaign, 1)
     traj = campaign.loop(x0s, ws, f, bad)  # the plant keeps its own (finite) parameters
     us = np.asarray(traj.us)

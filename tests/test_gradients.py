@@ -16,6 +16,9 @@ from jaxmpc.gradients import check_gradient, ocp_solution, solve_lqocp
 from jaxmpc.mpc import build_ocp, cold_guess
 from jaxmpc.solvers.lqr import solve_dare
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_gradients")
+
 N = 5
 H = 1e-5
 RTOL = 1e-5

@@ -29,6 +29,9 @@ from jaxmpc.ocp import Prediction  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.spec import reference_window  # noqa: E402
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_ideal_vs_casadi")
+
 STEPS = 300
 
 

@@ -17,7 +17,7 @@ from jaxmpc.experiments.paper import make_controller
 from jaxmpc.plants.mjx import randomize_params
 from jaxmpc.simulate import sample_disturbance, simulate
 
-pytestmark = [pytest.mark.mjx, pytest.mark.slow]
+pytestmark = [pytest.mark.mjx, pytest.mark.slow, pytest.mark.xdist_group("test_mjx_closed_loop")]
 
 STEPS, HORIZON = 20, 10
 # eta_1 = 2e-3 keeps the robust tube's fixed point settled on this arm (docs/mjx_results.md:

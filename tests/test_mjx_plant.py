@@ -9,7 +9,9 @@ import pytest
 
 from jaxmpc.plants import mjx as P
 
-pytestmark = pytest.mark.mjx
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = [pytest.mark.mjx, pytest.mark.xdist_group("test_mjx_plant")]
+
 
 DELTA = 0.1
 # Inside the paper's bounds pi/2 <= th1 <= pi, 0 <= th2 <= pi, 0 <= th3 <= pi/2, away from limits.

@@ -321,21 +321,46 @@ def test_shift_solution_moves_whole_stages_of_the_condensed_layout():
         assert int(shifted.status) == int(sol.status)
 
 
-def _status_and_solution(ocp, x0):
-    sol = _solve(ocp, x0)
+def _status_and_solution(ocp, x0, solve=_solve):
+    sol = solve(ocp, x0)
     return sol.z, sol.status
 
 
+def _objective(qp, z):
+    return 0.5 * z @ qp.H @ z + qp.g @ z
+
+
+def _solve_default_tol(ocp, x0):
+    return solve_qp(condense(ocp._replace(x0=x0)))
+
+
 def test_vmap_over_initial_states_equals_loop():
+    # Under vmap `solve_qp` runs the interior point alone; one solve tries the active set
+    # first: different paths to the same optimum. Where the optimum is not unique their
+    # solutions may differ (one instance here: 2e-3 apart, both within 1e-10 of Clarabel's
+    # objective), so the objectives are compared, and the solutions are checked for optimality.
+    # The default tolerance (1e-9): at this module's 1e-12 the interior point method stalls on
+    # that degenerate instance (MAX_ITER at 50 and 100 iterations, SOLVED at 113; the batch's
+    # composition changes its rounding and so its path).
     ocp = _ocp(9, **ACTIVE)
     x0s = np.random.default_rng(10).normal(size=(256, NX))
-    zs, statuses = jax.jit(jax.vmap(_status_and_solution, (None, 0)))(ocp, jnp.asarray(x0s))
+    batched = jax.jit(
+        jax.vmap(lambda o, x: _status_and_solution(o, x, _solve_default_tol), (None, 0))
+    )
+    zs, statuses = batched(ocp, jnp.asarray(x0s))
+    single = jax.jit(_solve_default_tol)
     for i in range(256):
-        sol = _SOLVE(ocp, x0s[i])
+        sol = single(ocp, x0s[i])
         z, status = sol.z, sol.status
-        assert int(statuses[i]) == int(status)
+        assert int(statuses[i]) == int(status), i
         if int(status) == QPStatus.SOLVED:
-            np.testing.assert_allclose(zs[i], z, atol=1e-8)
+            qp = _CONDENSE(ocp._replace(x0=jnp.asarray(x0s[i])))
+            f_batched, f_single = _objective(qp, zs[i]), _objective(qp, z)
+            assert abs(f_batched - f_single) <= 1e-8 * (1 + abs(f_single)), i
+            for w in (zs[i], z):  # both feasible to the solver tolerance
+                Cw = qp.C @ w
+                assert np.all(Cw >= qp.l - 1e-7) and np.all(Cw <= qp.u + 1e-7), i
+                assert np.all(w >= qp.lb - 1e-7) and np.all(w <= qp.ub + 1e-7), i
     statuses = np.asarray(statuses)
     assert set(np.unique(statuses)) <= {QPStatus.SOLVED, QPStatus.PRIMAL_INFEASIBLE}
     assert np.mean(statuses == QPStatus.SOLVED) > 0.8
@@ -345,6 +370,8 @@ def test_vmap_over_initial_states_equals_loop():
         status, z = _clarabel_condensed(qp, require_solved=False)
         if int(statuses[i]) == QPStatus.SOLVED:
             assert status == "Solved"
+            f_ref = _objective(qp, z)
+            assert abs(_objective(qp, zs[i]) - f_ref) <= 1e-7 * (1 + abs(f_ref)), i
             np.testing.assert_allclose(zs[i], z, atol=1e-6)
         else:
             assert status == "PrimalInfeasible", (i, status)

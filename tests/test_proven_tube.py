@@ -2,6 +2,7 @@
 the tightening against an independent computation, a closed loop at a disturbance where the
 estimated tube does not settle, and the fallback to "estimated" when the structure fails."""
 
+import _arm
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,14 +10,14 @@ import pytest
 
 from jaxmpc import mpc
 from jaxmpc.arm import model as arm
-from jaxmpc.arm import tasks
-from jaxmpc.control import smooth_mpc
 from jaxmpc.control.smooth import ancillary_gain
 from jaxmpc.control.tightening import rollout_with_feedback, tightening
-from jaxmpc.experiments.montecarlo import batched_closed_loop, disturbance_batch
-from jaxmpc.plants.analytic import analytic_arm_plant
+from jaxmpc.experiments.montecarlo import disturbance_batch
 
-HORIZON, STEPS, M = 10, 24, 3
+# Shares the compiled closed loops of `_arm`: one worker runs the group.
+pytestmark = pytest.mark.xdist_group(_arm.GROUP)
+
+STEPS, M = _arm.STEPS, 3
 ANGLES, POSITIONS = (2, 3, 4), (0, 1)
 # The estimated tube of this setup does not settle here (eta_w_max is below it).
 UNSETTLED_ETA = 0.01
@@ -24,9 +25,7 @@ UNSETTLED_ETA = 0.01
 
 @pytest.fixture(scope="module")
 def reaching():
-    task = tasks.reaching_task(STEPS, HORIZON)
-    setup = tasks.arm_setup(task.reference, horizon=HORIZON, bound_samples=2000)
-    return task, setup
+    return _arm.reaching()
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +34,7 @@ def period(reaching):
     task, setup = reaching
     spec, params = setup.spec, setup.params
     x0 = jnp.asarray(task.x0) + jnp.asarray([0.0, 0.0, 0.01, -0.02, 0.015])
-    sol = mpc.solve_nonlinear_ocp(spec, params, x0, mpc.cold_guess(spec, params, x0), 0)
+    sol = _arm.init("ideal")(x0, params)  # OCP 1 at x0 from the cold guess
     K_gap = ancillary_gain(spec, params, x0)
     gap = rollout_with_feedback(spec, params, x0, sol.plan, K_gap, M)
     guess = mpc.shift_guess(spec, params, gap[0][M], sol.plan.us, M)
@@ -129,14 +128,10 @@ def test_proven_tube_settles_where_the_estimated_one_does_not(reaching, period):
 
 def test_closed_loop_stays_inside_the_proven_tube(reaching):
     # At eta_1 = 0.01 the estimated tube is unsettled (previous test); the proven one holds.
-    task, _ = reaching
-    setup = tasks.arm_setup(
-        task.reference, eta_1=UNSETTLED_ETA, horizon=HORIZON, bound_samples=2000
-    )
-    plant = analytic_arm_plant(arm.PAPER_DELTA)
-    loop = batched_closed_loop(smooth_mpc(setup.spec, M, "robust"), plant)
-    ws = disturbance_batch(jax.random.key(3), "sphere", UNSETTLED_ETA, 8, STEPS)
-    traj = loop(jnp.asarray(task.x0), ws, setup.params)
+    task, setup = reaching
+    params = setup.params._replace(eta_w=jnp.asarray(UNSETTLED_ETA + setup.mismatch))
+    ws = disturbance_batch(jax.random.key(3), "sphere", UNSETTLED_ETA, _arm.BATCH, STEPS)
+    traj = _arm.batched("smooth", M)(jnp.asarray(task.x0), ws, params)
     info = traj.info
     assert np.all(np.asarray(info.tube_proven))
     assert not np.any(np.asarray(info.status) == mpc.OCPStatus.TUBE_UNSETTLED)

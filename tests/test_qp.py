@@ -9,6 +9,9 @@ import scipy.sparse as sp
 
 from jaxmpc.solvers.qp import QP, QPSolution, QPStatus, solve_qp
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_qp")
+
 KEYS = ("H", "g", "C", "l", "u", "lb", "ub")
 
 

@@ -10,6 +10,9 @@ from test_qp import KEYS, clarabel_solve, ocp_qps, random_qps, to_qp
 from jaxmpc.solvers import admm
 from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_qp_batched")
+
 B = 12
 batched = jax.jit(jax.vmap(lambda q: solve_qp(q, max_iter=2000, method="admm")))
 single = jax.jit(lambda q: solve_qp(q, max_iter=2000, method="admm"))

@@ -18,6 +18,9 @@ import scipy.sparse as sp
 
 from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_qp_hard")
+
 KEYS = ("H", "g", "C", "l", "u", "lb", "ub")
 N, M = 20, 16
 BIG = 1e20  # a bound at or beyond this magnitude means none

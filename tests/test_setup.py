@@ -15,6 +15,9 @@ from jaxmpc.disturbance import largest_disturbance
 from jaxmpc.mpc import cold_guess, solve_linear_ocp
 from jaxmpc.problem import setup, with_disturbance
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_setup")
+
 DELTA = 0.1
 
 
@@ -156,7 +159,7 @@ def test_bad_values_under_jit(linear):
     )
     assert int(guarded(p, x0)) == 0
     with pytest.raises(ValueError, match="params.eta_w: expected >= 0"):
-        guarded(p._replace(eta_w=jnp.asarray(-1e-3)), x0)
+        guarded(p._replace(eta_w=jnp.asarray(-1e-3, p.eta_w.dtype)), x0)  # no recompile
     with pytest.raises(ValueError, match="params.x_lower <= params.x_upper"):
         guarded(p._replace(x_lower=p.x_upper + 0.1), x0)
     with pytest.raises(ValueError, match="x0: expected inside"):

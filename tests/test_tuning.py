@@ -17,6 +17,9 @@ from jaxmpc.tuning import (
     tune,
 )
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_tuning")
+
 T, N = 8, 5
 
 

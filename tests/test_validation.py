@@ -15,6 +15,9 @@ from jaxmpc import validation
 from jaxmpc.tube import norm_radius
 from jaxmpc.validation import deviation as vd
 
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_validation")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -156,19 +159,37 @@ def test_verdict_table_and_outputs(tmp_path):
 def test_notebook_executes():
     nbformat = require("nbformat")
     nbclient = require("nbclient")
-    nb = nbformat.read(ROOT / "notebooks" / "tube_validation.ipynb", as_version=4)
+
+    def verdicts(nb) -> dict:
+        """From an executed notebook's outputs: the verdict table (rows of the Markdown table,
+        by column name) and the `VERDICT` summary line."""
+        text, table = "", []
+        for cell in nb.cells:
+            for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+                text += out.get("text", "")
+                markdown = out.get("data", {}).get("text/markdown", "")
+                lines = [s for s in markdown.splitlines() if s.startswith("|")]
+                if lines and lines[0].startswith("| check |"):
+                    head = [c.strip() for c in lines[0].strip("|").split("|")]
+                    for line in lines[2:]:
+                        cells = [c.strip() for c in line.strip("|").split("|")]
+                        row = dict(zip(head, cells, strict=True))
+                        row["verdict"] = row["verdict"].strip("*")
+                        table.append(row)
+        line = next((s for s in text.splitlines() if s.startswith("VERDICT ")), None)
+        summary = None if line is None else json.loads(line.removeprefix("VERDICT "))
+        return {"table": table, "summary": summary}
+
+    path = ROOT / "notebooks" / "tube_validation.ipynb"
+    stored = verdicts(nbformat.read(path, as_version=4))
+    assert stored["table"], "the stored notebook must hold its executed verdict table"
+    nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(
         nb, timeout=1200, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
     )
     client.execute()
-    text = "".join(
-        out.get("text", "")
-        for cell in nb.cells
-        if cell.cell_type == "code"
-        for out in cell.get("outputs", [])
-    )
-    line = next(s for s in text.splitlines() if s.startswith("VERDICT "))
-    verdict = json.loads(line.removeprefix("VERDICT "))
+    computed = verdicts(nb)
+    verdict = computed["summary"]
     # The findings the README states: the paper's radius fails from m = 2, the library's tube
     # holds in every deviation check, and nothing else fails.
     assert verdict["paper_radius_fails_from_m"] == 2
@@ -176,4 +197,14 @@ def test_notebook_executes():
     assert verdict["tube_holds"] and verdict["tube_min_margin"] > 0.0
     assert all(
         c.endswith(validation.report.PAPER_SUFFIX) or "eta_2" in c for c in verdict["failing"]
+    )
+    # The verdicts stored in the notebook (what a reader sees) are the ones it computes now:
+    # the same checks, each holding or failing alike, the same summary.
+    assert [(r["check"], r["verdict"]) for r in computed["table"]] == [
+        (r["check"], r["verdict"]) for r in stored["table"]
+    ]
+    for key in ("paper_radius_fails_from_m", "paper_radius_holds", "tube_holds", "failing"):
+        assert verdict[key] == stored["summary"][key], key
+    np.testing.assert_allclose(
+        verdict["tube_min_margin"], stored["summary"]["tube_min_margin"], rtol=1e-3
     )

@@ -22,7 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-NX, NU = 5, 3
+NX = 5
+"""State dimension: `x = (px, py, th1, th2, th3)`."""
+NU = 3
+"""Input dimension: `u = (w1, w2, w3)`."""
 
 
 class ArmParams(NamedTuple):

@@ -116,6 +116,9 @@ def make_task(
 
 
 class ArmSetup(NamedTuple):
+    """What `arm_setup` returns: the `spec` and `params` of the arm's MPC problem, the
+    disturbance bound `eta_1` and the bounds its tube uses (`mismatch`, `eta_H`)."""
+
     spec: MPCSpec
     params: MPCParams
     eta_1: float

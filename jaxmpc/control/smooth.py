@@ -82,16 +82,32 @@ def advance(spec: MPCSpec, params, plan: Plan, steps: int) -> Plan:
     return Plan(nominal, plan.K, radius, shift_solution(plan.qp, steps, N), plan.proven)
 
 
+def _with_fallback(spec, params, ok, plan: Plan, x_start, fallback_us, warm) -> Plan:
+    """`plan` where `ok`, else the fallback: `fallback_us: (N, nu)` rolled out from `x_start`,
+    with `plan`'s gain and tube and `warm` as its QP solution. A cond, not a select: the
+    fallback's rollout runs only where it is used."""
+
+    def fallback():
+        nominal = Prediction(rollout(spec.model, x_start, fallback_us, params.model), fallback_us)
+        return select(True, plan._replace(nominal=nominal, qp=warm), plan)
+
+    return jax.lax.cond(ok, lambda: plan, fallback)
+
+
 def smooth_mpc(
     spec: MPCSpec, delay: int, tube: str = "robust", converge: bool = False
 ) -> Controller:
     """Robust tube-based smooth MPC (Algorithm 1) with computation time `delay` samples.
 
-    Each period solves the linear OCP 2 once (linearized along the shifted plan); with
-    `converge=True` it iterates it to convergence (OCP 1 from the predicted state). A failed
-    solve is replaced by the previous plan advanced `delay` samples (zero velocity once it runs
-    out), applied with the ancillary feedback; so is a plan that is late (`fault.overrun` at a
-    period start), and the next solve starts from the prediction along that fallback.
+    Each period solves the linear OCP 2 once (linearized along the shifted plan); `converge=True`
+    iterates it to convergence (OCP 1 from the predicted state). A failed solve, or a late plan
+    (`fault.overrun`), is replaced by the previous plan advanced `delay` samples (the safe input
+    once it runs out), with the ancillary feedback; the next solve predicts along that fallback.
+
+    Examples:
+        >>> c = jaxmpc.smooth_mpc(problem.spec, delay=1)  # `problem`: `jaxmpc.setup`'s example
+        >>> c.name, c.delay
+        ('smooth(m=1, tube=robust)', 1)
     """
     check_spec(spec)
     check_delay(delay, spec.horizon)
@@ -111,9 +127,8 @@ def smooth_mpc(
         else:
             sol = solve_linear_ocp(*args, warm_start=warm, model=model)
         ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
-        fallback = Prediction(rollout(spec.model, x_start, fallback_us, params.model), fallback_us)
         plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
-        plan = select(ok, plan, Plan(fallback, K, tight.radius, warm, tight.proven))
+        plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
         status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
         return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations
 
@@ -133,8 +148,8 @@ def smooth_mpc(
 
     def solve(state, x, params, overrun):
         # The plan due now becomes active, unless it is late: then the active one goes on.
-        late_plan = advance(spec, params, state.active, m)
-        active = select(overrun, late_plan, state.next)
+        late = lambda: select(True, advance(spec, params, state.active, m), state.next)  # noqa: E731
+        active = jax.lax.cond(overrun, late, lambda: state.next)
         gap = rollout_with_feedback(spec, params, x, active.nominal, active.K, m)
         x_pred = gap[0][m]
         x_pred = jnp.where(jnp.all(jnp.isfinite(x_pred)), x_pred, active.nominal.xs[m])

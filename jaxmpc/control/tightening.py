@@ -51,6 +51,8 @@ from ..tube import (
 )
 
 TUBES = ("robust", "paper", "none")
+"""The tubes of `smooth_mpc` and `tightening`: the library's robust tube (proven for exactly
+linear rows, else built on estimated bounds), the paper's radius (reconstructed), or none."""
 
 
 class Tightening(NamedTuple):

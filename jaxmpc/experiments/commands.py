@@ -29,6 +29,7 @@ def _write_tables(out: Path, name: str, rows: list[dict], title: str):
 
 
 def cmd_demo(args):
+    from .animation import animate_task
     from .paper import CONTROLLERS, run_task, table_one
     from .plots import task_figure
     from .realtime import solve_seconds
@@ -51,6 +52,8 @@ def cmd_demo(args):
             repeats=args.repeats,
         )
         figures.append(task_figure(runs, task, setup, out / f"{task_name}.png"))
+        report(f"{task_name}: animation")
+        figures.append(animate_task(runs, task, setup, out / f"{task_name}.gif"))
         for run in runs:
             rows.append(
                 {

@@ -21,8 +21,10 @@ from .metrics import episode_metrics
 from .report import time_call
 
 CONTROLLERS = ("ideal", "time-triggered", "smooth")
+"""The three controllers of the paper's Section V, by the names `make_controller` takes."""
 # The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.
 PAPER_DELAYS = {"ideal": 0, "time-triggered": 28, "smooth": 3}
+"""The delay `m` (samples of 0.1 s) of each controller at the paper's solve times."""
 PAPER_TABLE_I = {
     "time-triggered": {"single_s": 2.8, "whole_s": 840.0},
     "ideal": {"single_s": 2.5, "whole_s": 750.0},

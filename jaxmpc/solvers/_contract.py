@@ -38,14 +38,14 @@ class QP(NamedTuple):
 
 
 class QPSolution(NamedTuple):
-    """Result of :func:`solve_qp`.
+    """Result of [`solve_qp`][jaxmpc.solve_qp].
 
     Attributes:
       z: (n,) primal solution.
       y: (m,) multipliers of the rows ``C``: positive where ``C z = u`` is active, negative where
         ``C z = l`` is active; ``H z + g + C'y + y_box = 0``.
       y_box: (n,) multipliers of the box, same sign convention.
-      status: int32 scalar, a :class:`QPStatus` value.
+      status: int32 scalar, a [`QPStatus`][jaxmpc.QPStatus] value.
       iterations: int32 scalar, interior point iterations taken.
       primal_residual: scalar, ``max`` constraint violation of ``z`` (inf-norm).
       dual_residual: scalar, ``||H z + g + C'y + y_box||_inf``.

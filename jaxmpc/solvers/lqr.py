@@ -34,6 +34,8 @@ import jax.numpy as jnp
 
 
 class RiccatiStatus(enum.IntEnum):
+    """Outcome of `solve_dare` and `reduced_lqr` (an int32 scalar in `RiccatiSolution`)."""
+
     SOLVED = 0
     NOT_CONVERGED = 1
     NOT_STABILIZABLE = 2

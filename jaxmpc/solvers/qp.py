@@ -57,11 +57,18 @@ Termination (relative, ``tol`` floored at ``100 eps`` of the dtype):
   hard instances of ``tests/test_qp_hard.py``, finite data never gave it);
 * MAX_ITER otherwise.  ``z`` is the last iterate and is meaningful only when SOLVED.
 
-Warm start. With ``warm_start``, the warm active set is tried first by
-:func:`._active_set.warm_step` (one Cholesky factorization, an exact KKT check at ``tol``); only
-where the check fails does the interior point method run (``lax.cond``). Under ``vmap`` a cond
-would run both branches, so the batched rule (``jax.custom_batching.custom_vmap``) runs the
-interior point method alone, as before the step existed.
+Active set first (the rule). Before the interior point method, active-set rounds
+(:mod:`._active_set_iter`) are tried: each is one Cholesky factorization on a guessed active
+set (:mod:`._active_set`) and an exact KKT check at ``tol``; a rejected guess adds its most
+violated sides and drops its most wrong-sign multipliers, and the next round retries. With
+``warm_start`` they start from its active set (the multipliers' signs), at most
+``WARM_ROUNDS``; without one, for ``n <= COLD_MAX_N`` (static shapes), from the equality rows
+alone (the unconstrained solution), at most ``COLD_ROUNDS``. An accepted candidate is optimal to
+``tol`` and is returned as SOLVED with 0 iterations; only where every round is rejected does
+the interior point method run (``lax.cond``), and it alone reports infeasibility. Under
+``vmap`` a cond would run every branch, so the batched rule
+(``jax.custom_batching.custom_vmap``) runs the interior point method alone, as before the
+rounds existed (from a warm start, its first polish tries the same warm active set).
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -80,7 +87,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-import jaxmpc.solvers._active_set as _active_set
+import jaxmpc.solvers._active_set_iter as _active_set_iter
 import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._scaling as _scaling
 
@@ -91,6 +98,14 @@ from .status import QPStatus
 __all__ = ["QP", "QPSolution", "QPStatus", "solve_qp"]
 
 Array = jax.Array
+# Active-set rounds before the interior point method: from a warm start, and cold (from the
+# equality rows alone) where ``n <= COLD_MAX_N``. A round is one n x n Cholesky: on the bench's
+# 300-step loop, cold rounds accepted 84/100 OCP 2 instances within 8 rounds (90 within 12),
+# but a rejected cold start costs its rounds on top of the interior point method (at N = 50,
+# n = 150, from a zero guess, the single solve took 2x as long).
+WARM_ROUNDS = 6
+COLD_ROUNDS = 8
+COLD_MAX_N = 128
 
 
 _FIELDS = ("H", "g", "C", "l", "u", "lb", "ub")
@@ -151,30 +166,48 @@ def solve_qp(
     tol: float = 1e-9,
     method: str = "ipm",
 ) -> QPSolution:
-    """Solve one convex QP with a primal-dual interior point method.
+    """Solve one convex QP: active-set rounds first, a primal-dual interior point method where
+    they are rejected (the rule: module docstring, "Active set first").
 
     Args:
-      qp: the problem; see :class:`QP` for shapes.  Arrays of one floating dtype (mixed
+      qp: the problem; see [`QP`][jaxmpc.QP] for shapes.  Arrays of one floating dtype (mixed
         dtypes are promoted); float32 and float64 both work. In float32 a well-conditioned
         problem (the OCP's) solves to ~1e-5; an ill-conditioned one (the hard instances:
         scaled, degenerate, LPs) often ends at MAX_ITER, but a definite status (SOLVED,
         infeasible) was never wrong there (``tests/test_qp_hard.py``).
-      warm_start: a previous :class:`QPSolution` of a problem with the same shapes. Unbatched,
-        its active set (the multipliers' signs) is tried first (:mod:`._active_set`: one
-        factorization and a KKT check to ``tol`` in the given units; accepted: SOLVED with 0
-        iterations); where the check fails, and always under ``vmap``, its ``z, y, y_box``
-        seed the interior point method (slacks and multipliers pushed 1e-2 into the interior).
+      warm_start: a previous [`QPSolution`][jaxmpc.QPSolution] of a problem with the same
+        shapes. Unbatched, its active set (the multipliers' signs) is tried first and
+        corrected for up to ``WARM_ROUNDS`` rounds (`solvers._active_set_iter`: one
+        factorization and a KKT check to ``tol`` in the given units per round; accepted:
+        SOLVED with 0 iterations); where every round is rejected, and always under ``vmap``,
+        its ``z, y, y_box`` seed the interior point method (slacks and multipliers pushed
+        1e-2 into the interior). Without it, problems with ``n <= COLD_MAX_N`` try up to
+        ``COLD_ROUNDS`` rounds from the equality rows alone first (unbatched).
       max_iter: static iteration limit.
       tol: static relative tolerance on primal/dual residuals and the duality gap; floored at
         ``100 * eps`` of the dtype (about 1.2e-5 in float32).
 
       method: static; ``"ipm"`` (default, this interior point method) or ``"admm"``
-        (:mod:`jaxmpc.solvers.admm`: matrix-vector iterations, for large ``vmap`` batches on a
+        (`jaxmpc.solvers.admm`: matrix-vector iterations, for large ``vmap`` batches on a
         GPU; ``max_iter`` then counts ADMM iterations, a few hundred to thousands).
 
     Returns:
-      A :class:`QPSolution`; ``z, y, y_box`` are differentiable (implicit differentiation) with
+      QPSolution: ``z, y, y_box`` are differentiable (implicit differentiation) with
       respect to every array of ``qp``.
+
+    Examples:
+        `min 1/2 ||z||^2 - z_1 - z_2` subject to `z_1 + z_2 <= 1`, `0 <= z <= 1`: the
+        solution is `(1/2, 1/2)`, with multiplier `1/2` on the active row.
+
+        >>> import jax.numpy as jnp
+        >>> from jaxmpc.solvers import QP, QPStatus, solve_qp
+        >>> qp = QP(H=jnp.eye(2), g=-jnp.ones(2), C=jnp.ones((1, 2)), l=jnp.array([-jnp.inf]),
+        ...         u=jnp.ones(1), lb=jnp.zeros(2), ub=jnp.ones(2))
+        >>> sol = solve_qp(qp)
+        >>> QPStatus(int(sol.status)).name
+        'SOLVED'
+        >>> [round(float(v), 5) for v in sol.z], round(float(sol.y[0]), 5)
+        ([0.5, 0.5], 0.5)
     """
     if method not in ("ipm", "admm"):
         raise ValueError(f"method: expected 'ipm' or 'admm', got {method!r}")
@@ -184,13 +217,15 @@ def solve_qp(
     qp = _scaling.drop_huge_bounds(qp)
     m = qp.C.shape[0]
     data = jax.tree.map(lax.stop_gradient, qp)
-    if warm_start is None:
+    if warm_start is None and qp.g.shape[0] > COLD_MAX_N:
         out = _solve_ipm(data, None, max_iter, tol)
+    elif warm_start is None:
+        out = _solve_active_first(data, None, max_iter, tol)
     else:
         dtype = qp.g.dtype
         w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
-        w = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
-        out = _solve_warm(data, w, max_iter, tol)
+        warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
+        out = _solve_active_first(data, warm, max_iter, tol)
     z, y = attach_derivatives(
         qp, out.z, jnp.concatenate([out.y, out.y_box]), out.act_lo, out.act_hi
     )
@@ -219,25 +254,45 @@ class _Result(NamedTuple):
     act_hi: Array
 
 
-def _solve_warm(qp: QP, warm, max_iter: int, tol: float) -> _Result:
-    """One problem: the warm active-set step, the interior point method only where its check
-    fails (``lax.cond``). Batched (``vmap``), a cond would run both branches for every
-    member, so the batched rule runs the interior point method alone (its first polish tries
-    the same warm active set): vmapped throughput stays as without the step."""
+def _solve_active_first(qp: QP, warm, max_iter: int, tol: float) -> _Result:
+    """One problem: active-set rounds (:mod:`._active_set_iter`) from the warm start's active
+    set (``warm = (z, y, y_box)``) or, cold (``warm = None``), from the equality rows alone;
+    the interior point method only where they are rejected (``lax.cond``; the first round runs
+    outside the later rounds' cond, most warm starts stop there). Batched (``vmap``), a cond
+    would run every branch for every member, so the batched rule runs the interior point
+    method alone (from a warm start its first polish tries the same warm active set):
+    vmapped throughput stays as without the rounds."""
+    cold = warm is None
+    if cold:
+        dtype = qp.g.dtype
+        zeros = jnp.zeros(qp.g.shape, dtype)
+        warm = (zeros, jnp.zeros((qp.C.shape[0],), dtype), zeros)
+    rounds = COLD_ROUNDS if cold else WARM_ROUNDS
+    fraction = _active_set_iter.COLD_FRACTION if cold else _active_set_iter.WARM_FRACTION
 
-    @jax.custom_batching.custom_vmap
-    def run(qp, warm):
-        ws = _active_set.warm_step(qp, *warm, tol)
-        fast = _Result(
+    def fast(ws):
+        return _Result(
             ws.z, ws.y, ws.y_box, jnp.asarray(QPStatus.SOLVED, jnp.int32),
             jnp.zeros((), jnp.int32), ws.primal_residual, ws.dual_residual, ws.act_lo, ws.act_hi,
         )  # fmt: skip
-        return lax.cond(ws.ok, lambda: fast, lambda: _solve_ipm(qp, warm, max_iter, tol))
+
+    def ipm(qp, warm):
+        return _solve_ipm(qp, None if cold else warm, max_iter, tol)
+
+    @jax.custom_batching.custom_vmap
+    def run(qp, warm):
+        d, s, first, chk = _active_set_iter.first_round(qp, warm[1], warm[2], tol)
+
+        def later():
+            ws, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
+            return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
+
+        return lax.cond(first.ok, lambda: fast(first), later)
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, warm):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        out = jax.vmap(lambda q, w: _solve_ipm(q, w, max_iter, tol), in_axes=in_axes)(qp, warm)
+        out = jax.vmap(ipm, in_axes=in_axes)(qp, warm)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, warm)

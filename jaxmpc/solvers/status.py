@@ -1,8 +1,8 @@
 """The one status vocabulary of the QP and of the OCPs built on it.
 
 Every code is an ``int32`` scalar in a result (``QPSolution.status``, ``OCPSolution.status``),
-so a vmapped batch reports one per sample. Codes 0-4 are the QP's (:class:`jaxmpc.QPStatus`),
-5-7 the OCP's own (:class:`jaxmpc.OCPStatus`, which keeps its names for 1-3). Each code
+so a vmapped batch reports one per sample. Codes 0-4 are the QP's ([`QPStatus`][jaxmpc.QPStatus]),
+5-7 the OCP's own ([`OCPStatus`][jaxmpc.OCPStatus], which keeps its names for 1-3). Each code
 carries a one-line remedy: ``QPStatus(s).remedy`` (the model is lineax's ``RESULTS``).
 """
 
@@ -68,5 +68,6 @@ def remedy(code) -> str:
 
 
 QPStatus = StatusCode("QPStatus", [(CODES[k][0], k) for k in range(5)], module=__name__)
-QPStatus.__doc__ = """Outcome of :func:`jaxmpc.solve_qp` (an int32 scalar in `QPSolution`):
+"""The QP's status codes 0-4 (an `IntEnum` over `CODES`; `QPStatus(s).remedy`)."""
+QPStatus.__doc__ = """Outcome of [`solve_qp`][jaxmpc.solve_qp] (an int32 scalar in `QPSolution`):
 SOLVED 0, MAX_ITER 1, PRIMAL_INFEASIBLE 2, DUAL_INFEASIBLE 3, NUMERICAL_ERROR 4."""

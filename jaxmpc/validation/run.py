@@ -55,6 +55,7 @@ from .linearization import (
 )
 
 KINDS = tuple(k for k in DISTURBANCES if k != "zero")
+"""The disturbance kinds sampled by the validation (`simulate.DISTURBANCES` but `"zero"`)."""
 _TOL = 1e-12
 
 

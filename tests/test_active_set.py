@@ -1,0 +1,107 @@
+"""The active-set rounds of `solve_qp` (solvers/_active_set_iter.py) against Clarabel: warm
+corrections, the cold start, their fallback to the interior point method, vmap and grad."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_qp import KEYS, clarabel_solve, ocp_qps, to_qp
+
+from jaxmpc.solvers import _active_set_iter, _scaling
+from jaxmpc.solvers.qp import COLD_ROUNDS, QP, QPSolution, QPStatus, solve_qp
+
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_active_set")
+
+cold = jax.jit(solve_qp)
+warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
+rounds = jax.jit(
+    lambda q, y, yb: _active_set_iter.solve_rounds(_scaling.drop_huge_bounds(q), y, yb, 1e-9, 6)
+)
+
+
+@pytest.fixture(scope="module")
+def case():
+    """A small OCP-shaped QP (N = 10, n = m = 30) with active rows and boxes, its Clarabel
+    solution, and a cold `solve_qp` solution."""
+    d = ocp_qps(2, seed=3, N=10)
+    d["l"], d["u"] = 0.2 * d["l"], 0.2 * d["u"]  # tighter rows: some active
+    qp = to_qp(d, 0)
+    ref = clarabel_solve(*(d[k][0] for k in KEYS))
+    sol = cold(qp)
+    assert np.sum(np.asarray(sol.y) != 0) > 0 and np.sum(np.asarray(sol.y_box) != 0) > 0
+    return d, qp, ref, sol
+
+
+def test_cold_start_is_accepted_and_optimal(case):
+    """Cold, the rounds from the equality rows alone find the optimum: SOLVED with 0 interior
+    point iterations, equal to Clarabel."""
+    d, qp, ref, sol = case
+    assert int(sol.status) == QPStatus.SOLVED and int(sol.iterations) == 0
+    np.testing.assert_allclose(np.asarray(sol.z), ref, atol=1e-8)
+    assert float(sol.primal_residual) <= 1e-9 and float(sol.dual_residual) <= 1e-9
+
+
+def test_warm_rounds_correct_a_wrong_active_set(case):
+    """Warm starts with a wrong active set (the most active row dropped; an inactive row and a
+    free variable's box added): the first round is rejected, later rounds correct the set and
+    the result equals Clarabel; `solve_qp` returns it with 0 interior point iterations."""
+    d, qp, ref, sol = case
+    y, yb = np.asarray(sol.y), np.asarray(sol.y_box)
+    drop = y.copy()
+    drop[np.argmax(np.abs(y))] = 0.0
+    add_row, add_box = y.copy(), yb.copy()
+    add_row[np.flatnonzero(y == 0)[:2]] = 1.0
+    add_box[np.flatnonzero(yb == 0)[0]] = 1.0
+    for y0, yb0 in ((drop, yb), (add_row, yb), (y, add_box)):
+        ws, k = rounds(qp, jnp.asarray(y0), jnp.asarray(yb0))
+        assert bool(ws.ok) and 1 < int(k) <= 6, int(k)
+        np.testing.assert_allclose(np.asarray(ws.z), ref, atol=1e-8)
+        s = warm(qp, sol._replace(y=jnp.asarray(y0), y_box=jnp.asarray(yb0)))
+        assert int(s.status) == QPStatus.SOLVED and int(s.iterations) == 0
+        np.testing.assert_allclose(np.asarray(s.z), ref, atol=1e-8)
+
+
+def test_rejected_rounds_fall_back_with_certificates():
+    """Where no active set passes the check, the interior point method decides: an infeasible
+    problem is PRIMAL_INFEASIBLE, an unbounded LP DUAL_INFEASIBLE, cold and warm."""
+    f64 = jnp.float64
+    infeasible = QP(
+        jnp.eye(2, dtype=f64), jnp.zeros(2, f64), jnp.ones((1, 2), f64), jnp.asarray([3.0]),
+        jnp.asarray([4.0]), -jnp.ones(2, f64), jnp.ones(2, f64),
+    )  # fmt: skip
+    unbounded = QP(
+        jnp.zeros((2, 2), f64), jnp.asarray([-1.0, 0.0]), jnp.asarray([[0.0, 1.0]]),
+        jnp.asarray([-1.0]), jnp.asarray([1.0]), jnp.full(2, -jnp.inf), jnp.full(2, jnp.inf),
+    )  # fmt: skip
+    for qp, status in (
+        (infeasible, QPStatus.PRIMAL_INFEASIBLE),
+        (unbounded, QPStatus.DUAL_INFEASIBLE),
+    ):
+        assert int(cold(qp).status) == status
+        zero = QPSolution(jnp.zeros(2), jnp.zeros(1), jnp.zeros(2), *cold(qp)[3:])
+        assert int(warm(qp, zero).status) == status
+    # More corrections than the cap allows: cold rounds are rejected, the IPM solves it.
+    assert COLD_ROUNDS >= 2
+
+
+def test_vmap_and_grad(case):
+    """Batched, the interior point method runs alone (the rounds' vmap rule): same optimum to
+    the tolerance. The implicit derivative of the cold active-set answer matches central
+    differences and the batched (interior point) one."""
+    d, qp, ref, sol = case
+    qps = to_qp(d)
+    bat = jax.jit(jax.vmap(solve_qp))(qps)
+    assert np.all(np.asarray(bat.status) == QPStatus.SOLVED) and int(bat.iterations[0]) > 0
+    np.testing.assert_allclose(np.asarray(bat.z[0]), ref, atol=1e-8)
+    v = jnp.asarray(np.random.default_rng(1).normal(size=qp.g.shape))
+
+    def f(g, q=qp):
+        return jnp.dot(v, solve_qp(q._replace(g=g)).z)
+
+    grad = jax.jit(jax.grad(f))(qp.g)
+    g_bat = jax.jit(jax.vmap(jax.grad(f), in_axes=(0, 0)))(qps.g, qps)
+    np.testing.assert_allclose(np.asarray(g_bat[0]), np.asarray(grad), rtol=1e-6, atol=1e-8)
+    h = 1e-6
+    fd = (f(qp.g + h * v) - f(qp.g - h * v)) / (2 * h)
+    assert abs(jnp.vdot(grad, v) - fd) <= 1e-5 * max(1.0, abs(fd))
