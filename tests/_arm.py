@@ -32,11 +32,14 @@ def reaching():
 
 @functools.cache
 def plant():
+    """The exact sampled arm (`analytic_arm_plant`)."""
     return analytic_arm_plant(arm.PAPER_DELTA)
 
 
 @functools.cache
 def controller(name: str, delay: int | None = None, tube: str = "robust"):
+    """`make_controller(name, spec, delay, tube)`; `"smooth-converged"`: the smooth MPC whose
+    SQP runs to convergence (`smooth_mpc(..., converge=True)`)."""
     _, setup = reaching()
     if name == "smooth-converged":
         return smooth_mpc(setup.spec, delay, tube, converge=True)
@@ -62,5 +65,6 @@ def init(name: str, delay: int | None = None, tube: str = "robust"):
 
 
 def x0():
+    """The reaching task's initial state, `(nx,)`."""
     task, _ = reaching()
     return jnp.asarray(task.x0)
