@@ -117,16 +117,9 @@ def simulate(
     (scaled) disturbances.
 
     Examples:
-        Five samples of the smooth MPC on a double integrator (`jaxmpc.setup`'s example),
-        the plant being the model plus the disturbance:
+        Five samples of the smooth MPC on the double integrator of `jaxmpc.setup`'s example
+        (its `model` and `problem`), the plant being the model plus the disturbance:
 
-        >>> import jax, jax.numpy as jnp, jaxmpc
-        >>> def model(x, u, p):  # a double integrator, delta = 0.1
-        ...     return jnp.array([x[0] + 0.1 * x[1], x[1] + 0.1 * u[0]])
-        >>> problem = jaxmpc.setup(
-        ...     model, x_ref=jnp.zeros(2), x_lower=-jnp.ones(2), x_upper=jnp.ones(2),
-        ...     u_lower=-jnp.ones(1), u_upper=jnp.ones(1), Q=jnp.eye(2), R=jnp.eye(1),
-        ...     horizon=3, delta=0.1, eta_1=1e-3, mismatch=0.0, eta_H=0.0, curvature=jnp.zeros(3))
         >>> plant = jaxmpc.Plant(
         ...     init=lambda x0, p: x0, step=lambda x, u, w, p: model(x, u, p) + w,
         ...     measure=lambda x, p: x, params=(), nx=2, nu=1)

@@ -34,7 +34,7 @@ EXAMPLES = {
     "jaxmpc.problem.setup": None,
     "jaxmpc.solvers.qp.solve_qp": None,
     "jaxmpc.control.smooth.smooth_mpc": "jaxmpc.problem.setup",
-    "jaxmpc.simulate.simulate": None,
+    "jaxmpc.simulate.simulate": "jaxmpc.problem.setup",
 }
 
 

@@ -26,8 +26,8 @@ N, NX, NU = 6, 3, 2
 ACTIVE = dict(u_box=0.4, x_box=2.0)  # bounds that bind at the seeds used below
 
 
-def _solve(ocp, x0):
-    return solve_qp(condense(ocp._replace(x0=x0)), tol=1e-12)
+def _solve(ocp, x0, tol=1e-12):
+    return solve_qp(condense(ocp._replace(x0=x0)), tol=tol)
 
 
 # Module level, the OCP an argument: one compilation serves every test.
@@ -331,7 +331,7 @@ def _objective(qp, z):
 
 
 def _solve_default_tol(ocp, x0):
-    return solve_qp(condense(ocp._replace(x0=x0)))
+    return _solve(ocp, x0, tol=1e-9)  # solve_qp's default
 
 
 def test_vmap_over_initial_states_equals_loop():
