@@ -88,6 +88,7 @@ nav:
       - Overview: benchmarks/index.md
       - QP: benchmarks/qp.md
       - Hard QP instances: benchmarks/qp_hard.md
+      - XLA per-kernel floor: benchmarks/xla_floor.md
       - CPU benchmark: benchmarks/bench-cpu-quick.md
       - GPU benchmark (float32): benchmarks/bench-gpu-f32-quick.md
       - Batched OCP 2: benchmarks/gpu_qp-cpu.md

@@ -1,6 +1,6 @@
 """jaxmpc against its peers on the paper's reaching task: one OCP and a 300-step closed loop.
 
-    python benchmarks/bench.py [--quick] [--float32] [--batch-max B] [--repeats R]
+    python benchmarks/bench.py [--quick] [--float32] [--batch-max B] [--repeats R] [--cores C]
 
 Stages, in this order, all on the same instances:
 
@@ -11,7 +11,8 @@ Stages, in this order, all on the same instances:
    OCP 1 (SQP) is checked against CasADi + IPOPT on states of the same loop (objectives agree;
    the OCP has nearly equal local optima, so inputs may differ).
 2. single solutions: OCP 2 (jaxmpc: linearize + condense + solve in one jitted call; peers: the
-   QP solve alone, by `benchmarks/qp.py`'s `benchmark_solvers`), OCP 1 (cold, from zero inputs).
+   QP solve alone, by `benchmarks/qp.py`'s `benchmark_solvers`, cold, on the same instances),
+   OCP 1 (cold, from zero inputs).
 3. whole solutions: the 300-step closed loops (smooth, ideal, time-triggered) jitted as one
    `lax.scan`; IPOPT's ideal loop; the QP peers over the loop's QP sequence, warm-started.
 4. scaling: OCP-2 single-solve time against the horizon N; batched throughput (`jax.vmap`
@@ -20,6 +21,8 @@ Stages, in this order, all on the same instances:
 Compile time (ahead-of-time `lower().compile()`) is reported apart from run time; run times
 are medians with min/max over repeats, after `block_until_ready`. Every case is printed as one
 JSON row; results go to `benchmarks/results/bench-<platform>[-f32][-quick].{json,md,png}`.
+The process runs on one CPU core unless `--cores` says otherwise (`pin_to_cores`), so jaxmpc
+and its single-threaded peers solve under the same conditions.
 """
 
 from __future__ import annotations
@@ -36,6 +39,31 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 for _path in (HERE, os.path.dirname(HERE)):
     if _path not in sys.path:
         sys.path.insert(0, _path)
+
+
+def pin_to_cores(cores: str) -> list[int]:
+    """Restrict this process to its first `cores` allowed CPU cores (`"all"`: leave it); the
+    cores in use. Must run before JAX starts: XLA's CPU client sizes its thread pool from the
+    affinity. On one core XLA runs each kernel on one thread, like the peers (DAQP, OSQP,
+    Clarabel, IPOPT solve on one thread); compiling is slower (README: both runs compared)."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if cores == "all" or not allowed:
+        return allowed
+    use = allowed[: int(cores)]
+    os.sched_setaffinity(0, use)
+    # BLAS pools (numpy's, the peers') sized to match: an idle pool thread that spins on the
+    # one core takes it from the solver being timed.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, str(len(use)))
+    return use
+
+
+if __name__ == "__main__":
+    _pre = argparse.ArgumentParser(add_help=False)
+    _pre.add_argument("--cores", default="1")
+    CORES = pin_to_cores(_pre.parse_known_args()[0].cores)
+else:
+    CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
 
 import jax  # noqa: E402
 
@@ -498,6 +526,12 @@ def parse(argv):
     )
     ap.add_argument("--out", default=RESULTS, help="results folder")
     ap.add_argument("--no-peers", action="store_true", help="skip every peer (GPU boxes)")
+    ap.add_argument(
+        "--cores",
+        default="1",
+        help="CPU cores this process may use (default 1, like the single-threaded peers; "
+        "'all': the machine's affinity); set before JAX starts, see pin_to_cores",
+    )
     return ap.parse_args(argv)
 
 
@@ -534,7 +568,9 @@ def main(argv=None):
         corr.problem, corr.trajectory, 4 if quick else 10, max(1, repeats // 3), casadi_cls
     )
     notes += n1
-    ocp2_rows, n2 = ocp2_stage(corr, repeats, 5 if quick else 20, qp_bench)
+    # The peers' cold single solves on every instance jaxmpc's OCP 2 is timed on (the first
+    # few alone are the loop's hardest: many active sides while the arm starts to move).
+    ocp2_rows, n2 = ocp2_stage(corr, repeats, len(corr.qps), qp_bench)
     notes += n2
     loop_rows = loop_stage(corr.problem, repeats, peer, slow_repeats)
     scaling = horizon_stage(
@@ -556,6 +592,8 @@ def main(argv=None):
             "batch_max": batch_max,
             "repeats": repeats,
             "horizons": list(horizons),
+            "cores": args.cores,
+            "cpu_affinity": CORES,
         },
         "notes": notes,
         "correctness": corr.rows + [r for r in ocp1_rows if r["stage"] == "correctness"],

@@ -22,3 +22,23 @@ def spectral_norm(M: jax.Array) -> jax.Array:
     p, n = M.shape[-2:]
     gram = M @ jnp.swapaxes(M, -1, -2) if p <= n else jnp.swapaxes(M, -1, -2) @ M
     return safe_sqrt(jnp.linalg.eigvalsh(gram)[..., -1])
+
+
+def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
+    """`(I - L)^{-1} Y: (N, n, c)` for the unit lower block-bidiagonal `I - L` with
+    `L[k, k-1] = A[k]` (`A: (N, n, n)`; `A[0]` is unused), `Y: (N, n, c)` in blocks of rows.
+
+    Row block `k` of the result is `sum_{j<=k} A[k] A[k-1] ... A[j+1] Y[j]`: the states of
+    `x_k = A[k] x_{k-1} + Y[k]` (`x_{-1} = 0`) for every column at once. `L` is nilpotent, so
+    `(I - L)^{-1} = (I + L)(I + L^2)(I + L^4)...`: `ceil(log2 N)` doublings of two batched
+    products each (`L^d` is block-subdiagonal at distance `d`, its blocks the products of `d`
+    consecutive `A[k]`), in place of a scan over `N` stages, whose per-stage loop overhead
+    dominated on a CPU."""
+    N = A.shape[0]
+    M, d = A, 1  # M[k] = A[k] A[k-1] ... A[k-d+1] for k >= d (entries k < d unused)
+    while d < N:
+        Y = Y + jnp.pad(jnp.einsum("kij,kjc->kic", M[d:], Y[:-d]), ((d, 0), (0, 0), (0, 0)))
+        if 2 * d < N:
+            M = jnp.concatenate([M[:d], jnp.einsum("kij,kjl->kil", M[d:], M[:-d])])
+        d *= 2
+    return Y

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import AffineModel, linearize_trajectory, rollout
-from .ocp import LQOCP, Prediction, check_prediction, condense, cost, expand, zero_solution
+from .ocp import LQOCP, Prediction, check_prediction, condense, cost, zero_solution
 from .solvers.lqr import RiccatiSolution
 from .solvers.qp import QPSolution, solve_qp
 from .solvers.status import StatusCode
@@ -162,7 +162,7 @@ def _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, mode
         tol=spec.qp_tol,
         method=spec.qp_method,
     )
-    us = expand(ocp, sol.z).us
+    us = sol.z.reshape(spec.horizon, spec.nu)
     plan = Prediction(rollout(spec.model, x0, us, params.model), us)
     status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status).astype(
         jnp.int32

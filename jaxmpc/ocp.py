@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from ._linalg import bidiagonal_solve
 from .linearize import AffineModel
 from .solvers.qp import QP, QPSolution
 
@@ -77,20 +78,17 @@ def check_ocp(ocp: LQOCP) -> None:
 
 
 def prediction_matrices(model: AffineModel, x0: jax.Array):
-    """`X_free: (N, nx)` (the states under zero input) and `S: (N, nx, N, nu)`."""
+    """`X_free: (N, nx)` (the states under zero input) and `S: (N, nx, N, nu)`.
+
+    With `X = (x_1..x_N)` the dynamics read `(I - L) X = B U + e`, `L` block-subdiagonal
+    (`L[k, k-1] = A_k`), `B = blkdiag(B_k)`, `e = (A_0 x0 + c_0, c_1, ..., c_{N-1})`: one
+    `_linalg.bidiagonal_solve` for the columns `[B | e]` (log-depth doubling, not a scan)."""
     A, B, c = model
     N, nx, nu = B.shape
-
-    def body(carry, inputs):
-        x_free, cols = carry  # cols: (N, nx, nu), slot j holds A_{k-1}..A_{j+1} B_j
-        k, Ak, Bk, ck = inputs
-        x_free = Ak @ x_free + ck
-        cols = jnp.einsum("ij,sjk->sik", Ak, cols).at[k].set(Bk)
-        return (x_free, cols), (x_free, cols)
-
-    init = (x0, jnp.zeros((N, nx, nu), B.dtype))
-    _, (X_free, S_rows) = jax.lax.scan(body, init, (jnp.arange(N), A, B, c))
-    return X_free, jnp.transpose(S_rows, (0, 2, 1, 3))
+    e = c.at[0].add(A[0] @ x0)
+    Y = jnp.einsum("kxa,kj->kxja", B, jnp.eye(N, dtype=B.dtype)).reshape(N, nx, N * nu)
+    Y = bidiagonal_solve(A, jnp.concatenate([Y, e[:, :, None]], axis=2))
+    return Y[:, :, -1], Y[:, :, :-1].reshape(N, nx, N, nu)
 
 
 def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:

@@ -39,7 +39,7 @@ import numpy as np
 
 from . import _checks as checks
 from ._jacobi import MAX_SIZE, max_eigenvalue
-from ._linalg import safe_sqrt, spectral_norm
+from ._linalg import bidiagonal_solve, safe_sqrt, spectral_norm
 
 
 class Tube(NamedTuple):
@@ -81,22 +81,16 @@ def spectral_radius(A):
 
 def transition_stack(Acl: jax.Array) -> jax.Array:
     """`Phi: (L + 1, L, n, n)` with `Phi[k, s] = Phi(k, s + 1)` for `s < k`, zero otherwise,
-    from `Acl: (L, n, n)`."""
+    from `Acl: (L, n, n)`.
+
+    `Phi(k, s + 1) = Acl_{k-1} ... Acl_{s+1}` is block `(k - 1, s)` of `(I - L)^{-1}`,
+    `L[j, j-1] = Acl_j` (`Acl_0` only ever multiplies `e_0 = 0`): one
+    `_linalg.bidiagonal_solve` of the block identity (log-depth doubling, not a scan)."""
     L, n, _ = Acl.shape
-    eye = jnp.eye(n, dtype=Acl.dtype)
-
-    def body(stack, inputs):
-        k, A = inputs
-        stack = jnp.einsum("ij,sjk->sik", A, stack)
-        stack = stack.at[k].set(eye)
-        return stack, stack
-
-    zero = jnp.zeros((L, n, n), Acl.dtype)
-    # Step k turns Phi(k, .) into Phi(k + 1, .): multiply by Acl_k, then Phi(k + 1, k + 1) = I.
-    # Acl_0 only ever multiplies e_0 = 0, so step 0 multiplies by I.
-    left = jnp.concatenate([eye[None], Acl[1:]])
-    _, stacks = jax.lax.scan(body, zero, (jnp.arange(L), left))
-    return jnp.concatenate([zero[None], stacks])
+    eye = jnp.einsum("ab,kj->kajb", jnp.eye(n, dtype=Acl.dtype), jnp.eye(L, dtype=Acl.dtype))
+    inverse = bidiagonal_solve(Acl, eye.reshape(L, n, L * n)).reshape(L, n, L, n)
+    zero = jnp.zeros((1, L, n, n), Acl.dtype)
+    return jnp.concatenate([zero, jnp.transpose(inverse, (0, 2, 1, 3))])
 
 
 def norm_radius(Acl: jax.Array, eta, projection: jax.Array | None = None) -> jax.Array:

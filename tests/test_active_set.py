@@ -105,3 +105,25 @@ def test_vmap_and_grad(case):
     h = 1e-6
     fd = (f(qp.g + h * v) - f(qp.g - h * v)) / (2 * h)
     assert abs(jnp.vdot(grad, v) - fd) <= 1e-5 * max(1.0, abs(fd))
+
+
+def test_box_sides_alone_are_solved_in_closed_form():
+    """No row active at the optimum (loose rows, some boxes binding): `min 1/2 ||z - c||^2`
+    has the optimum `clip(c, lb, ub)` in closed form. Cold, the rounds find it (the unconstrained
+    round, then the violated boxes fixed) with no interior point iteration; warm from its own
+    multipliers, the first round is accepted."""
+    n = 6
+    c = jnp.array([2.0, -3.0, 0.5, 0.1, -0.2, 1.5])
+    lb, ub = -jnp.ones(n), jnp.ones(n)
+    C = jnp.tril(jnp.ones((3, n)))
+    qp = QP(jnp.eye(n), -c, C, -100.0 * jnp.ones(3), 100.0 * jnp.ones(3), lb, ub)
+    expected = np.clip(np.asarray(c), -1.0, 1.0)
+    sol = cold(qp)
+    assert int(sol.status) == QPStatus.SOLVED and int(sol.iterations) == 0
+    np.testing.assert_allclose(np.asarray(sol.z), expected, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(sol.y), 0.0, atol=0.0)
+    # Box multipliers: y_box = -(z - c) = c - z on the binding sides.
+    np.testing.assert_allclose(np.asarray(sol.y_box), np.asarray(c) - expected, atol=1e-12)
+    ws, k = rounds(qp, sol.y, sol.y_box)
+    assert bool(ws.ok) and int(k) == 1
+    np.testing.assert_allclose(np.asarray(ws.z), expected, atol=1e-12)

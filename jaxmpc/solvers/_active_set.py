@@ -22,14 +22,15 @@ multipliers) steps on one Cholesky factorization:
     y_{k+1} = y_k + \rho\,(C_a w_{k+1} - r),
 
 with ``H_P = P H P + (I - P)``, ``C_a = diag(a) C P`` (``a``: the active rows), ``q = P (H z_b +
-g)``, ``r = a (b - C z_b)`` (``b``: the active sides' bounds) and ``y_0`` the given
-multipliers. Each step solves the stationarity exactly and contracts the constraint error by
-about ``1 / (1 + rho sigma)`` (``sigma``: the smallest nonzero eigenvalue of
-``C_a H_P^{-1} C_a'``); dependent active rows (a degenerate vertex) need no special case, and
-of their many multiplier splits the steps keep the one nearest the start. Only vector
-triangular solves follow the factorization: on this CPU a matrix right-hand side (LAPACK trsm
-on threaded BLAS) took 8-16 ms under load against ~0.2 ms for the whole step. The box
-multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
+g)``, ``r = a (b - C z_b)`` (``b``: the active sides' bounds) and ``y_0`` the given multipliers.
+Where no row is active (a cold start without equality rows, a warm one with box sides alone) a
+``lax.cond`` takes one Cholesky of ``H_P`` and no steps. Each step solves the stationarity
+exactly and contracts the constraint error by about ``1 / (1 + rho sigma)`` (``sigma``: the
+smallest nonzero eigenvalue of ``C_a H_P^{-1} C_a'``); dependent active rows (a degenerate
+vertex) need no special case, and of their many multiplier splits the steps keep the one nearest
+the start. Only vector triangular solves follow the factorization: on this CPU a matrix
+right-hand side (LAPACK trsm on threaded BLAS) took 8-16 ms under load against ~0.2 ms for the
+whole step. The box multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
 
 The check (``check``; optimality to ``tol`` in the given units, the IPM's relative form):
 every row and box bound satisfied to ``tol (1 + max(|Cz|, |z|, |bounds|))``, the dual residual
@@ -46,6 +47,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jax.scipy.linalg import solve_triangular
 
 Array = jax.Array
@@ -151,27 +153,40 @@ def solve_on(d: Data, s: Sides, y_start):
     zb = jnp.where(fixed, b[m:], 0.0)
     HP = P[:, None] * H * P[None, :] + jnp.diag(1.0 - P)
     q = P * (H @ zb + g)
-    if m:
-        a = act[:m].astype(dtype)
-        Ca = a[:, None] * C * P[None, :]
-        rb = a * (b[:m] - C @ zb)
-        CtC = Ca.T @ Ca
-        f64 = dtype == jnp.float64
-        rho = _RHO[f64] * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
-        L = jnp.linalg.cholesky(HP + rho * CtC)
-        y = a * y_start  # of a dependent set, the split nearest the start
-        for _ in range(_ALM_STEPS[f64]):
-            rhs = q + Ca.T @ (y - rho * rb)
-            w = solve_triangular(L.T, solve_triangular(L, rhs, lower=True), lower=False)
-            y = y - rho * (Ca @ w + rb)
-        y = a * y
+
+    def box_only():  # no active row: one Cholesky of H_P, no multiplier steps
+        return _cho_solve(jnp.linalg.cholesky(HP), q), jnp.zeros((m,), dtype)
+
+    if not m:
+        w, y = box_only()
     else:
-        y = jnp.zeros((0,), dtype)
-        L = jnp.linalg.cholesky(HP)
-        w = solve_triangular(L.T, solve_triangular(L, q, lower=True), lower=False)
+        rows = lambda: _with_rows(d, s, b, HP, P, zb, q, y_start)  # noqa: E731
+        w, y = lax.cond(jnp.any(act[:m]), rows, box_only)
     z = zb - P * w
     y_box = jnp.where(fixed, -(H @ z + g + C.T @ y), 0.0)
     return z, y, y_box
+
+
+def _cho_solve(L, rhs):
+    return solve_triangular(L.T, solve_triangular(L, rhs, lower=True), lower=False)
+
+
+def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
+    """``(w: (n,), y: (m,))`` of ``solve_on`` where rows are active: augmented Lagrangian
+    steps on one Cholesky factorization of ``H_P + rho C_a'C_a``."""
+    C, m, dtype = d.C, d.C.shape[0], d.g.dtype
+    a = (s.dn | s.up)[:m].astype(dtype)
+    Ca = a[:, None] * C * P[None, :]
+    rb = a * (b[:m] - C @ zb)
+    CtC = Ca.T @ Ca
+    f64 = dtype == jnp.float64
+    rho = _RHO[f64] * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
+    L = jnp.linalg.cholesky(HP + rho * CtC)
+    y = a * y_start  # of a dependent set, the split nearest the start
+    for _ in range(_ALM_STEPS[f64]):
+        w = _cho_solve(L, q + Ca.T @ (y - rho * rb))
+        y = y - rho * (Ca @ w + rb)
+    return w, a * y
 
 
 def check(d: Data, s: Sides, z, y, y_box) -> Check:

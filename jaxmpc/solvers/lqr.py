@@ -134,9 +134,8 @@ def _doubling_loop(A, B, Q, R, max_iter, tol):
 
     def body(carry):
         k, Ak, Gk, Hk, _ = carry
-        W = eye + Gk @ Hk
-        WinvA = jnp.linalg.solve(W, Ak)
-        WinvG = jnp.linalg.solve(W, Gk)
+        # One LU of W for both right-hand sides (loop overhead, not flops, costs here).
+        WinvA, WinvG = jnp.split(jnp.linalg.solve(eye + Gk @ Hk, jnp.hstack([Ak, Gk])), 2, axis=1)
         A_next = Ak @ WinvA
         G_next = Gk + Ak @ WinvG @ Ak.T
         H_next = Hk + Ak.T @ Hk @ WinvA
