@@ -63,7 +63,7 @@ if __name__ == "__main__":
     _pre.add_argument("--cores", default="1")
     CORES = pin_to_cores(_pre.parse_known_args()[0].cores)
 else:
-    CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    CORES = pin_to_cores("all")  # imported (tests, xla_floor.py): the affinity, unchanged
 
 import jax  # noqa: E402
 

@@ -339,12 +339,12 @@ def test_warm_path_rejects_wrong_sign_and_infeasible():
              u=np.ones(1), lb=-np.ones(2), ub=np.ones(2))  # fmt: skip
     qp = to_qp(d)
     ref = np.array([0.5, 0.5])  # the row z0 + z1 <= 1 is active (y = 0.5), the box is not
-    from jaxmpc.solvers._active_set import warm_step
+    from jaxmpc.solvers._active_set_iter import first_round
 
     cases = (([0.5], [0.0, 0.0], True), ([1.0], [1.0, 0.0], False), ([0.0], [0.0, 0.0], False))
     for y, yb, accept in cases:
         y, yb = jnp.asarray(y), jnp.asarray(yb)
-        step = warm_step(qp, jnp.zeros(2), y, yb, 1e-9)
+        _, _, step, _ = first_round(qp, y, yb, 1e-9)
         assert bool(step.ok) == accept
         s = warm(qp, QPSolution(jnp.zeros(2), y, yb, *solve(qp)[3:]))
         assert int(s.status) == QPStatus.SOLVED

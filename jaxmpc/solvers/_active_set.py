@@ -48,7 +48,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jax.scipy.linalg import solve_triangular
+from jax.scipy.linalg import cho_solve
 
 Array = jax.Array
 # Augmented Lagrangian weight (relative to max diag H / max diag C_a'C_a) and steps, by dtype
@@ -155,7 +155,7 @@ def solve_on(d: Data, s: Sides, y_start):
     q = P * (H @ zb + g)
 
     def box_only():  # no active row: one Cholesky of H_P, no multiplier steps
-        return _cho_solve(jnp.linalg.cholesky(HP), q), jnp.zeros((m,), dtype)
+        return cho_solve((jnp.linalg.cholesky(HP), True), q), jnp.zeros((m,), dtype)
 
     if not m:
         w, y = box_only()
@@ -165,10 +165,6 @@ def solve_on(d: Data, s: Sides, y_start):
     z = zb - P * w
     y_box = jnp.where(fixed, -(H @ z + g + C.T @ y), 0.0)
     return z, y, y_box
-
-
-def _cho_solve(L, rhs):
-    return solve_triangular(L.T, solve_triangular(L, rhs, lower=True), lower=False)
 
 
 def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
@@ -184,7 +180,7 @@ def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
     L = jnp.linalg.cholesky(HP + rho * CtC)
     y = a * y_start  # of a dependent set, the split nearest the start
     for _ in range(_ALM_STEPS[f64]):
-        w = _cho_solve(L, q + Ca.T @ (y - rho * rb))
+        w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
         y = y - rho * (Ca @ w + rb)
     return w, a * y
 
@@ -227,17 +223,3 @@ def result(s: Sides, z, y, y_box, chk: Check) -> WarmStep:
         z, y, y_box, s.dn.astype(dtype), s.up.astype(dtype), chk.ok,
         chk.primal_residual, chk.dual_residual,
     )  # fmt: skip
-
-
-def warm_step(qp, z0, y0, yb0, tol: float) -> WarmStep:
-    """One solve on the warm start's active set and the optimality check.
-
-    ``qp``: a validated ``QP`` with huge bounds dropped; ``z0`` is unused (the active set
-    comes from the multipliers ``y0: (m,)``, ``yb0: (n,)``); ``tol`` static, floored at
-    ``100 eps`` of the dtype.
-    """
-    del z0
-    d = prepare(qp, tol)
-    s = guess(d, y0, yb0)
-    z, y, y_box = solve_on(d, s, y0)
-    return result(s, z, y, y_box, check(d, s, z, y, y_box))
