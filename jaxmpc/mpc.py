@@ -92,6 +92,34 @@ def terminal_weight(spec: MPCSpec, params: MPCParams, t) -> RiccatiSolution:
     return spec.lqr(x_ref_N, params.model, params.Q, params.R)
 
 
+class TerminalMemo(NamedTuple):
+    """A terminal weight with what it was computed from: `solution` is
+    `terminal_weight(spec, params, t)` for the reference state `x_ref: (nx,)` at the end of the
+    horizon and `inputs = (params.model, params.Q, params.R)`."""
+
+    x_ref: jax.Array
+    inputs: tuple
+    solution: RiccatiSolution
+
+
+def terminal_memo(spec: MPCSpec, params: MPCParams, t, memo: TerminalMemo | None = None):
+    """`terminal_weight(spec, params, t)` as a `TerminalMemo`, reusing `memo.solution` where
+    the reference state and `inputs` equal `memo`'s exactly (`lax.cond`: the Riccati equation
+    is solved only when one of them changed, e.g. never again along a constant reference).
+    Exact: the weight is a function of these inputs alone."""
+    x_ref = reference_window(params, t, spec.horizon + 1)[-1]
+    inputs = (params.model, params.Q, params.R)
+
+    def fresh():
+        return spec.lqr(x_ref, *inputs)
+
+    if memo is None:
+        return TerminalMemo(x_ref, inputs, fresh())
+    same = jax.tree.map(lambda a, b: jnp.all(a == b), (x_ref, inputs), (memo.x_ref, memo.inputs))
+    solution = jax.lax.cond(jnp.all(jnp.stack(jax.tree.leaves(same))), lambda: memo.solution, fresh)
+    return TerminalMemo(x_ref, inputs, solution)
+
+
 def build_ocp(
     spec: MPCSpec,
     params: MPCParams,
@@ -180,6 +208,7 @@ def solve_nonlinear_ocp(
     u_tight=None,
     warm_start: QPSolution | None = None,
     model: AffineModel | None = None,
+    terminal: RiccatiSolution | None = None,
 ) -> OCPSolution:
     """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
     (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop).
@@ -188,14 +217,16 @@ def solve_nonlinear_ocp(
     warm-started from the previous iteration's QP solution; the first from `warm_start` (e.g.
     the previous sample's, advanced by `ocp.shift_solution`), or, without one, from the
     guess's inputs with zero multipliers (`ocp.zero_solution`). `model`: the linearization
-    along `guess` when the caller has it (used by the first iteration)."""
+    along `guess` when the caller has it (used by the first iteration); `terminal`: the
+    terminal weight `terminal_weight(spec, params, t)` when the caller has it."""
     check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
-    check_precomputed(spec, model, None)
+    check_precomputed(spec, model, terminal)
     N = spec.horizon
     dtype = guess.xs.dtype
     x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight
     u_tight = jnp.zeros((N, spec.nu), dtype) if u_tight is None else u_tight
-    terminal = terminal_weight(spec, params, t)
+    if terminal is None:
+        terminal = terminal_weight(spec, params, t)
 
     def linear(plan, warm, given=None):
         return _solve_linear(spec, params, x0, plan, t, x_tight, u_tight, warm, given, terminal)

@@ -106,8 +106,7 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     ocp = ocp._replace(Q=_sym(ocp.Q), R=_sym(ocp.R), P=_sym(ocp.P))
     X_free, S = prediction_matrices(ocp.model, ocp.x0)
     W = jnp.broadcast_to(ocp.Q, (N, nx, nx)).at[N - 1].set(ocp.P)
-    H = 2.0 * (_hessian(A, B, W, S) + jnp.kron(jnp.eye(N, dtype=B.dtype), ocp.R))
-    H = 0.5 * (H + H.T)
+    H = 2.0 * _hessian(A, B, W, S, ocp.R)
     WS = jnp.einsum("kij,kjm->kim", W, S.reshape(N, nx, N * nu)).reshape(N * nx, N * nu)
     Rbar_U = (ocp.u_ref @ ocp.R.T).reshape(-1)
     dx = (X_free - ocp.x_ref[1:]).reshape(-1)
@@ -119,8 +118,9 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
 
 
-def _hessian(A, B, W, S):
-    """``S' W S: (N nu, N nu)`` from its block structure: block ``(i, j)``, ``i <= j``, is
+def _hessian(A, B, W, S, R):
+    """``S' W S + blkdiag(R): (N nu, N nu)``, exactly symmetric, from its block structure
+    (``R: (nu, nu)`` symmetric): block ``(i, j)``, ``i <= j``, of ``S' W S`` is
     ``S_ji' Pt_j B_j`` with ``Pt_j = W_j + A_{j+1}' Pt_{j+1} A_{j+1}`` (``Pt_{N-1} = W_{N-1}``),
     since ``S_ki = Phi_kj S_ji`` for ``i <= j <= k``. ``A: (N, nx, nx)``, ``B: (N, nx, nu)``,
     ``W: (N, nx, nx)``, ``S: (N, nx, N, nu)``. About ``N`` times fewer flops than the dense
@@ -140,7 +140,10 @@ def _hessian(A, B, W, S):
     upper = (block[:, None] < block[None, :])[:, None, :, None]
     diag = (block[:, None] == block[None, :])[:, None, :, None]
     U_strict = jnp.where(upper, U, 0.0)
-    H = U_strict + jnp.transpose(U_strict, (2, 3, 0, 1)) + jnp.where(diag, U, 0.0)
+    # The diagonal blocks, symmetrized (they are only up to rounding), plus R.
+    D = jnp.einsum("iaib->iab", U)
+    D = 0.5 * (D + jnp.swapaxes(D, 1, 2)) + R
+    H = U_strict + jnp.transpose(U_strict, (2, 3, 0, 1)) + jnp.where(diag, D[:, :, None, :], 0.0)
     return H.reshape(N * nu, N * nu)
 
 

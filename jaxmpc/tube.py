@@ -118,11 +118,18 @@ def _pairs(L: int):
 def _unit_radius(stack: jax.Array, projection) -> jax.Array:
     """`(L + 1,)`: `sum_{s<k} ||M Phi(k, s+1)||_2` from `stack: (L + 1, L, n, n)`."""
     k, s = _pairs(stack.shape[1])
-    blocks = stack[k, s]
+    return _radius_of(stack[k, s], k, stack.shape[1], projection)
+
+
+def _radius_of(blocks: jax.Array, k, L: int, projection, index=None) -> jax.Array:
+    """`(L + 1,)`: `sum_{s<k} ||M Phi(k, s+1)||_2` where the pairs `(k, s)` of `_pairs(L)`
+    (`k`: their static first indices) have the blocks `blocks[index]` (`index`: static, one
+    entry per pair; `None`: `blocks` are the pairs' own, in order)."""
     if projection is not None:
-        blocks = jnp.einsum("pn,Pnm->Ppm", projection.astype(stack.dtype), blocks)
-    zero = jnp.zeros((stack.shape[0],), stack.dtype)
-    return zero.at[k].add(_block_norms(blocks), indices_are_sorted=True)
+        blocks = jnp.einsum("pn,Pnm->Ppm", projection.astype(blocks.dtype), blocks)
+    norms = _block_norms(blocks)
+    norms = norms if index is None else norms[index]
+    return jnp.zeros((L + 1,), blocks.dtype).at[k].add(norms, indices_are_sorted=True)
 
 
 def _block_norms(M: jax.Array) -> jax.Array:
@@ -139,9 +146,15 @@ def _block_norms(M: jax.Array) -> jax.Array:
 def _unit_support(stack: jax.Array, directions) -> jax.Array:
     """`(L + 1, r)`: `sum_{s<k} ||Phi(k, s+1)' d_j||_2` from `stack: (L + 1, L, n, n)`."""
     k, s = _pairs(stack.shape[1])
-    rows = jnp.einsum("jn,Pnm->Pjm", directions.astype(stack.dtype), stack[k, s])
-    zero = jnp.zeros((stack.shape[0], directions.shape[0]), stack.dtype)
+    return _support_of(stack[k, s], k, stack.shape[1], directions)
+
+
+def _support_of(blocks: jax.Array, k, L: int, directions, index=None) -> jax.Array:
+    """`(L + 1, r)`: `sum_{s<k} ||Phi(k, s+1)' d_j||_2`, the blocks given as in `_radius_of`."""
+    rows = jnp.einsum("jn,Pnm->Pjm", directions.astype(blocks.dtype), blocks)
     lengths = safe_sqrt(jnp.sum(rows**2, axis=-1))
+    lengths = lengths if index is None else lengths[index]
+    zero = jnp.zeros((L + 1, directions.shape[0]), blocks.dtype)
     return zero.at[k].add(lengths, indices_are_sorted=True)
 
 
@@ -241,6 +254,51 @@ def linear_support(
     radius = _scaled(eta, _unit_radius(stack, projection))
     tube = Tube(radius, eta, settled, jnp.asarray(jnp.inf, Acl.dtype))
     return tube, _scaled(eta, _unit_support(stack, directions))
+
+
+def two_phase_support(
+    G: jax.Array,
+    F: jax.Array,
+    m: int,
+    N: int,
+    eta_w,
+    directions: jax.Array,
+    projection: jax.Array | None = None,
+) -> tuple[Tube, jax.Array]:
+    """`linear_support` of error dynamics whose matrix is `G: (n, n)` for the first `m`
+    stages and `F: (n, n)` for the next `N` (static; `L = m + N`): equal to
+    `linear_support(Acl, ...)` with `Acl = [G] * m + [F] * N` stacked, from far fewer blocks.
+
+    Every transition block is `Phi(k, s+1) = F^a G^b` with `a = max(0, k - max(s+1, m))`
+    and `b = max(0, min(k, m) - s - 1)`, so the `L (L + 1) / 2` blocks take only
+    `(N + 1) max(m, 1)` values, whose norms are computed once each (the powers by repeated
+    squaring, not a scan)."""
+    check_tube_call(F[None], projection=projection, directions=directions, eta_w=eta_w)
+    checks.as_array("G", G, shape=F.shape)
+    if not (isinstance(m, int) and isinstance(N, int) and m >= 0 and N >= 1):
+        raise ValueError(f"m, N: expected ints m >= 0, N >= 1, got {m!r}, {N!r}")
+    L, width = m + N, max(m, 1)
+    k, s = _pairs(L)
+    a = np.maximum(0, k - np.maximum(s + 1, m))
+    b = np.maximum(0, np.minimum(k, m) - s - 1)
+    blocks = jnp.einsum("aij,bjk->abik", _powers(F, N + 1), _powers(G, width))
+    blocks = blocks.reshape(-1, *F.shape)
+    index = a * width + b
+    eta = jnp.asarray(eta_w, F.dtype)
+    settled = jnp.isfinite(eta) & (eta >= 0.0)
+    eta = jnp.where(settled, eta, jnp.inf)
+    radius = _scaled(eta, _radius_of(blocks, k, L, projection, index))
+    tube = Tube(radius, eta, settled, jnp.asarray(jnp.inf, F.dtype))
+    return tube, _scaled(eta, _support_of(blocks, k, L, directions, index))
+
+
+def _powers(M: jax.Array, count: int) -> jax.Array:
+    """`(count, n, n)`: `M^0 .. M^(count-1)` by doubling (`[P, P M^d]`, `M^d` squared)."""
+    P, Md = jnp.eye(M.shape[0], dtype=M.dtype)[None], M
+    while P.shape[0] < count:
+        P = jnp.concatenate([P, P @ Md])
+        Md = Md @ Md
+    return P[:count]
 
 
 def remainder_fixed_point(eta_w, a, dtype=None):

@@ -202,3 +202,24 @@ def test_disturbance_samplers_respect_the_bound():
     np.testing.assert_allclose(w, np.broadcast_to(w[0], w.shape))
     with pytest.raises(ValueError, match="disturbance kind"):
         sample_disturbance(jax.random.key(0), "gauss", 0.01, 5, 5)
+
+
+def test_terminal_memo_reuses_its_solution_only_for_the_same_inputs():
+    # A memo whose solution was doctored (2 P) shows which branch ran: reused where the
+    # reference state and (model, Q, R) are unchanged, recomputed (equal to terminal_weight)
+    # where any of them changed.
+    from jaxmpc.mpc import terminal_memo, terminal_weight
+
+    _, setup = reaching()
+    spec, params = setup.spec, setup.params
+    memo = terminal_memo(spec, params, 0)
+    np.testing.assert_array_equal(memo.solution.P, terminal_weight(spec, params, 0).P)
+    doctored = memo._replace(solution=memo.solution._replace(P=2.0 * memo.solution.P))
+    again = jax.jit(lambda p, m: terminal_memo(spec, p, 0, m))
+    np.testing.assert_array_equal(again(params, doctored).solution.P, doctored.solution.P)
+    heavier = params._replace(Q=2.0 * params.Q)
+    np.testing.assert_allclose(
+        again(heavier, doctored).solution.P, terminal_weight(spec, heavier, 0).P, rtol=1e-12
+    )
+    moved = doctored._replace(x_ref=doctored.x_ref + 1e-3)
+    np.testing.assert_allclose(again(params, moved).solution.P, memo.solution.P, rtol=1e-12)

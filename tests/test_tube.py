@@ -25,6 +25,7 @@ from jaxmpc.tube import (
     terminal_radius,
     transition_stack,
     tube_is_consistent,
+    two_phase_support,
 )
 
 JORDAN = np.array([[1.0, 1.0], [0.0, 1.0]])
@@ -314,3 +315,28 @@ def test_shared_stack_functions_equal_the_separate_ones():
     for k in range(L + 1):
         expected_r = 2e-3 * sum(np.linalg.norm(Phi[k][s][1:3], 2) for s in range(k))
         np.testing.assert_allclose(lin.radius[k], expected_r, rtol=1e-13)
+
+
+@pytest.mark.parametrize("m, N", [(3, 8), (0, 5), (1, 4), (4, 2)])
+def test_two_phase_support_against_explicit_products(m, N):
+    # One matrix over the first m stages, another over the next N: the radii and support
+    # tightenings from explicit products and numpy's 2-norm, and equal to linear_support's.
+    rng = np.random.default_rng(m + 10 * N)
+    n = 3
+    G, F = (jnp.asarray(np.eye(n) + 0.3 * rng.normal(size=(n, n))) for _ in range(2))
+    Acl = np.concatenate([np.broadcast_to(G, (m, n, n)), np.broadcast_to(F, (N, n, n))])
+    directions = jnp.asarray(rng.normal(size=(4, n)))
+    projection = jnp.eye(n)[:2]
+    eta = 2e-3
+    tube, h = two_phase_support(G, F, m, N, eta, directions, projection)
+    Phi = _explicit_phi(Acl)
+    for k in range(m + N + 1):
+        expected_r = eta * sum(np.linalg.norm(Phi[k][s][:2], 2) for s in range(k))
+        np.testing.assert_allclose(tube.radius[k], expected_r, rtol=1e-13, atol=1e-300)
+        for j, d in enumerate(np.asarray(directions)):
+            expected_h = eta * sum(np.linalg.norm(Phi[k][s].T @ d) for s in range(k))
+            np.testing.assert_allclose(h[k, j], expected_h, rtol=1e-13, atol=1e-300)
+    lin, h_lin = linear_support(jnp.asarray(Acl), eta, directions, projection)
+    np.testing.assert_allclose(tube.radius, lin.radius, rtol=1e-13)
+    np.testing.assert_allclose(h, h_lin, rtol=1e-13)
+    assert bool(tube.settled) and float(tube.eta) == eta

@@ -13,7 +13,14 @@ import jax
 import jax.numpy as jnp
 
 from ..linearize import rollout
-from ..mpc import cold_guess, is_usable, shift_guess, solve_nonlinear_ocp
+from ..mpc import (
+    TerminalMemo,
+    cold_guess,
+    is_usable,
+    shift_guess,
+    solve_nonlinear_ocp,
+    terminal_memo,
+)
 from ..ocp import Prediction
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_spec
@@ -33,13 +40,15 @@ from .base import (
 
 class IdealState(NamedTuple):
     """`t`: the sample index; `plan`: the plan of the last sample with its nominal states;
-    `qp`: its last QP solution (the next warm start); `status`; `monitor`."""
+    `qp`: its last QP solution (the next warm start); `status`; `monitor`; `terminal`: the
+    last solve's terminal weight (`mpc.terminal_memo`, reused while its inputs stay)."""
 
     t: jax.Array
     plan: Prediction
     qp: QPSolution
     status: jax.Array
     monitor: Monitor
+    terminal: TerminalMemo
 
 
 def ideal_mpc(spec: MPCSpec) -> Controller:
@@ -50,15 +59,21 @@ def ideal_mpc(spec: MPCSpec) -> Controller:
 
     def init(x0, params):
         x0 = check_setup(spec, params, x0)
-        sol = solve_nonlinear_ocp(spec, params, x0, cold_guess(spec, params, x0), 0)
-        return IdealState(jnp.int32(0), sol.plan, sol.qp, sol.status, monitor_init(x0))
+        t0 = jnp.int32(0)
+        terminal = terminal_memo(spec, params, t0)
+        guess = cold_guess(spec, params, x0)
+        sol = solve_nonlinear_ocp(spec, params, x0, guess, t0, terminal=terminal.solution)
+        return IdealState(t0, sol.plan, sol.qp, sol.status, monitor_init(x0), terminal)
 
     def step(state, x, params, fault=None):
         seen = begin(spec, params, state.monitor, x, fault)
         shift = jnp.minimum(state.t, 1)
         guess = shift_guess(spec, params, seen.x, state.plan.us, shift)
         warm = warm_start(state.qp, guess.us, shift, N)
-        sol = solve_nonlinear_ocp(spec, params, seen.x, guess, state.t, warm_start=warm)
+        terminal = terminal_memo(spec, params, state.t, state.terminal)
+        sol = solve_nonlinear_ocp(
+            spec, params, seen.x, guess, state.t, warm_start=warm, terminal=terminal.solution
+        )
         ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us)) & ~seen.overrun
         stop_us = stop_shift(state.plan.us, shift, params.u_safe)
         fallback = Prediction(rollout(spec.model, seen.x, stop_us, params.model), stop_us)
@@ -66,6 +81,6 @@ def ideal_mpc(spec: MPCSpec) -> Controller:
         qp = select(ok, sol.qp, warm)
         solve = Solve(True, sol.status, ~ok, sol.iterations, sol.qp.iterations, ~ok)
         u, monitor, info = finish(spec, params, state.monitor, seen, plan.us[0], solve, seen.x)
-        return u, IdealState(state.t + 1, plan, qp, sol.status, monitor), info
+        return u, IdealState(state.t + 1, plan, qp, sol.status, monitor, terminal), info
 
     return Controller("ideal", 0, init, step, spec)

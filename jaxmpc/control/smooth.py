@@ -17,12 +17,14 @@ import jax.numpy as jnp
 from ..linearize import rollout
 from ..mpc import (
     OCPStatus,
+    TerminalMemo,
     cold_guess,
     is_usable,
     linearize_guess,
     shift_guess,
     solve_linear_ocp,
     solve_nonlinear_ocp,
+    terminal_memo,
 )
 from ..ocp import Prediction, shift_solution, zero_solution
 from ..solvers.qp import QPSolution
@@ -56,7 +58,8 @@ class Plan(NamedTuple):
 
 class SmoothState(NamedTuple):
     """`active`: the plan applied during the current period; `next`: the plan computed during
-    it for the next one; the last solve's `status` and `fallback`; `monitor`."""
+    it for the next one; the last solve's `status` and `fallback`; `monitor`; `terminal`: the
+    last solve's terminal weight (`mpc.terminal_memo`, reused while its inputs stay)."""
 
     t: jax.Array
     active: Plan
@@ -64,6 +67,7 @@ class SmoothState(NamedTuple):
     status: jax.Array
     fallback: jax.Array
     monitor: Monitor
+    terminal: TerminalMemo
 
 
 def ancillary_gain(spec: MPCSpec, params, x) -> jax.Array:
@@ -117,15 +121,17 @@ def smooth_mpc(
         raise TypeError(f"converge: expected a bool, got {converge!r}")
     m, N = delay, spec.horizon
 
-    def plan_from(x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, first):
-        """The plan for `x_start`, and its status and fallback flag."""
+    def plan_from(x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, terminal, first):
+        """The plan for `x_start`, and its status and fallback flag (`terminal`: the
+        `RiccatiSolution` of `mpc.terminal_weight` at `t`)."""
         model = linearize_guess(spec, params, guess)
         tight = tightening(spec, params, gap, model, K_gap, K, tube)
         args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
+        given = dict(warm_start=warm, model=model, terminal=terminal)
         if first or converge:
-            sol = solve_nonlinear_ocp(*args, warm_start=warm, model=model)
+            sol = solve_nonlinear_ocp(*args, **given)
         else:
-            sol = solve_linear_ocp(*args, warm_start=warm, model=model)
+            sol = solve_linear_ocp(*args, **given)
         ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
         plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
         plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
@@ -140,11 +146,13 @@ def smooth_mpc(
         K = ancillary_gain(spec, params, x0)
         zero = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
         warm = warm_start(zero, guess.us, 0, N)
+        t0 = jnp.int32(0)
+        terminal = terminal_memo(spec, params, t0)
         plan, status, fallback, _ = plan_from(
-            x0, guess, guess.us, no_gap, K, K, warm, jnp.int32(0), params, True
+            x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution, True
         )
         monitor = monitor_init(x0, fallback)
-        return SmoothState(jnp.int32(0), plan, plan, status, fallback, monitor)
+        return SmoothState(t0, plan, plan, status, fallback, monitor, terminal)
 
     def solve(state, x, params, overrun):
         # The plan due now becomes active, unless it is late: then the active one goes on.
@@ -157,10 +165,14 @@ def smooth_mpc(
         warm = warm_start(active.qp, guess.us, m, N)
         K = ancillary_gain(spec, params, x_pred)
         fallback_us = stop_shift(active.nominal.us, m, params.u_safe)
+        t = state.t + m
+        terminal = terminal_memo(spec, params, t, state.terminal)
         plan, status, fallback, qp_iterations = plan_from(
-            x_pred, guess, fallback_us, gap, active.K, K, warm, state.t + m, params, False
+            x_pred, guess, fallback_us, gap, active.K, K, warm, t, params, terminal.solution, False
         )
-        new = state._replace(active=active, next=plan, status=status, fallback=fallback | overrun)
+        new = state._replace(
+            active=active, next=plan, status=status, fallback=fallback | overrun, terminal=terminal
+        )
         count = fallback.astype(jnp.int32) + overrun.astype(jnp.int32)
         return new, qp_iterations, count
 

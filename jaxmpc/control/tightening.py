@@ -23,7 +23,8 @@ exactly affine in `(x_I, u)` and equal to the plant's up to the disturbance) cov
 zeros, that no other row enters rows `I` in the gap's and the plan's closed-loop matrices and
 that `K` and `K_gap` read only rows `I`, and that the rows' Jacobian is the same at every stage.
 Then the error on `I` obeys `e_I+ = Acl_II e_I + w_I` exactly, with `||w_I|| <= ||w|| <=
-eta_w`: `tube.linear_support` with `eta_w` and no remainder term is a proof (given `eta_w`),
+eta_w`: `tube.linear_support` with `eta_w` and no remainder term (computed by
+`tube.two_phase_support`, equal to it here) is a proof (given `eta_w`),
 whatever the sampled `eta_H`, curvature and mismatch, and it does not depend on the guess
 the plan was linearized along (the rows' Jacobian is constant). `Tightening.proven` says which
 basis a solve used; otherwise the tube is the robust one, only as certain as its estimated
@@ -43,11 +44,11 @@ from ..ocp import Prediction
 from ..spec import MPCParams, MPCSpec
 from ..tube import (
     closed_loop_curvature,
-    linear_support,
     paper_radius,
     robust_support,
     spectral_radius,
     tube_is_consistent,
+    two_phase_support,
 )
 
 TUBES = ("robust", "paper", "none")
@@ -130,7 +131,7 @@ def tightening(
         bound, h, settled, proven = estimated() + (jnp.bool_(False),)
     else:
         proven = is_decoupled(models, gains, linear)
-        proven_branch = lambda: _proven(params, Acl, directions, bounded, linear)  # noqa: E731
+        proven_branch = lambda: _proven(params, Acl, directions, bounded, linear, m)  # noqa: E731
         bound, h, settled = jax.lax.cond(proven, proven_branch, estimated)
     ns = selector.shape[0]
     x_tight = zeros_x.at[:, rows].set(h[m + 1 : m + N + 1, :ns])
@@ -151,17 +152,21 @@ def _estimated(spec, params, Acl, directions, bounded, K, K_gap):
     return bound, h, settled
 
 
-def _proven(params, Acl, directions, bounded, linear):
+def _proven(params, Acl, directions, bounded, linear, m):
     """The tube of the exactly linear rows `linear` alone: their block of `Acl`, the
-    directions' columns on them, no remainder term."""
+    directions' columns on them, no remainder term. Where this runs (`is_decoupled`), the
+    rows' Jacobian is the same at every stage and each phase has one gain, so the block is
+    one matrix over the `m` gap stages and one over the plan's: `tube.two_phase_support`."""
     index = jnp.asarray(linear)
     block = Acl[:, index][:, :, index]
+    L = block.shape[0]
     projection = None
     if tuple(bounded) != tuple(linear):
         projection = jnp.eye(len(linear), dtype=Acl.dtype)[
             jnp.asarray([linear.index(r) for r in bounded])
         ]
-    bound, h = linear_support(block, params.eta_w, directions[:, index], projection)
+    G, F = block[0], block[m]
+    bound, h = two_phase_support(G, F, m, L - m, params.eta_w, directions[:, index], projection)
     return bound, h, bound.settled
 
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..mpc import is_usable, shift_guess, solve_nonlinear_ocp
+from ..mpc import TerminalMemo, is_usable, shift_guess, solve_nonlinear_ocp, terminal_memo
 from ..ocp import shift_solution, zero_solution
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_delay, check_spec, safe_inputs
@@ -35,7 +35,8 @@ class TimeTriggeredState(NamedTuple):
     """`active: (N, nu)` the inputs applied during the current period and `active_qp` their
     QP solution; `pending: (N, nu)` the plan computed at the current period's start (applied
     from the next one) and `pending_qp`; the last solve's `status` and `fallback`;
-    `monitor`."""
+    `monitor`; `terminal`: the last solve's terminal weight (`mpc.terminal_memo`, reused
+    while its inputs stay)."""
 
     t: jax.Array
     active: jax.Array
@@ -45,6 +46,7 @@ class TimeTriggeredState(NamedTuple):
     status: jax.Array
     fallback: jax.Array
     monitor: Monitor
+    terminal: TerminalMemo
 
 
 def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
@@ -59,9 +61,10 @@ def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
         x0 = check_setup(spec, params, x0)
         zeros = safe_inputs(spec, params, N, x0.dtype)  # the pre-plan input: u_safe
         qp = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
-        false = jnp.bool_(False)
+        false, t0 = jnp.bool_(False), jnp.int32(0)
+        terminal = terminal_memo(spec, params, t0)
         return TimeTriggeredState(
-            jnp.int32(0), zeros, qp, zeros, qp, jnp.int32(0), false, monitor_init(x0)
+            t0, zeros, qp, zeros, qp, jnp.int32(0), false, monitor_init(x0), terminal
         )
 
     def solve(state, x, params, overrun):
@@ -72,7 +75,10 @@ def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
         # It was computed m samples ago: shifted, it is the guess and the warm start.
         guess = shift_guess(spec, params, x, active, m)
         warm = warm_start(active_qp, guess.us, m, N)
-        sol = solve_nonlinear_ocp(spec, params, x, guess, state.t, warm_start=warm)
+        terminal = terminal_memo(spec, params, state.t, state.terminal)
+        sol = solve_nonlinear_ocp(
+            spec, params, x, guess, state.t, warm_start=warm, terminal=terminal.solution
+        )
         ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
         pending = jnp.where(ok, sol.plan.us, stop_shift(active, m, params.u_safe))
         pending_qp = select(ok, sol.qp, warm)
@@ -83,6 +89,7 @@ def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
             pending_qp=pending_qp,
             status=sol.status,
             fallback=~ok | overrun,
+            terminal=terminal,
         )
         count = (~ok).astype(jnp.int32) + overrun.astype(jnp.int32)
         return new, sol.iterations, sol.qp.iterations, count

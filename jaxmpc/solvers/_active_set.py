@@ -63,14 +63,13 @@ _ALM_STEPS = (8, 5)
 
 class Data(NamedTuple):
     """The problem as the steps read it: ``H: (n, n)`` symmetric, ``g: (n,)``, ``C: (m, n)``,
-    ``HC = [H; C]: (n + m, n)``, ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
+    ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
     equality rows; ``b_norm``: the largest finite bound magnitude; ``g_norm = |g|_inf``;
     ``tol``: static, floored at ``100 eps``."""
 
     H: Array
     g: Array
     C: Array
-    HC: Array
     lo: Array
     hi: Array
     eq: Array
@@ -125,8 +124,7 @@ def prepare(qp, tol: float) -> Data:
     b_norm = jnp.max(jnp.where(jnp.isfinite(bounds), jnp.abs(bounds), 0.0), initial=0.0)
     tol = max(float(tol), 100.0 * float(jnp.finfo(g.dtype).eps))
     Hs = 0.5 * (H + H.T)
-    HC = jnp.concatenate([Hs, C])
-    return Data(Hs, g, C, HC, lo, hi, lo == hi, b_norm, jnp.max(jnp.abs(g)), tol)
+    return Data(Hs, g, C, lo, hi, lo == hi, b_norm, jnp.max(jnp.abs(g)), tol)
 
 
 def guess(d: Data, y0, yb0) -> Sides:
@@ -155,7 +153,7 @@ def solve_on(d: Data, s: Sides, y_start):
     q = P * (H @ zb + g)
 
     def box_only():  # no active row: one Cholesky of H_P, no multiplier steps
-        return cho_solve((jnp.linalg.cholesky(HP), True), q), jnp.zeros((m,), dtype)
+        return cho_solve((_cholesky(HP), True), q), jnp.zeros((m,), dtype)
 
     if not m:
         w, y = box_only()
@@ -177,7 +175,7 @@ def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
     CtC = Ca.T @ Ca
     f64 = dtype == jnp.float64
     rho = _RHO[f64] * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
-    L = jnp.linalg.cholesky(HP + rho * CtC)
+    L = _cholesky(HP + rho * CtC)
     y = a * y_start  # of a dependent set, the split nearest the start
     for _ in range(_ALM_STEPS[f64]):
         w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
@@ -185,14 +183,19 @@ def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
     return w, a * y
 
 
+def _cholesky(M):
+    """Lower Cholesky factor of ``M``, symmetric by construction (``Data.H`` is symmetrized
+    once, in ``prepare``): no second symmetrization (a transpose-add of ``n x n`` per round)."""
+    return lax.linalg.cholesky(M, symmetrize_input=False)
+
+
 def check(d: Data, s: Sides, z, y, y_box) -> Check:
     """The optimality check of ``(z, y, y_box)`` on the active sides ``s``."""
-    tol, n = d.tol, d.g.shape[0]
-    HCz = d.HC @ z
-    Hz = HCz[:n]
+    tol = d.tol
+    Hz = d.H @ z
     Cty_box = d.C.T @ y + y_box
     r_d = Hz + d.g + Cty_box
-    Az = jnp.concatenate([HCz[n:], z])
+    Az = jnp.concatenate([d.C @ z, z])
     viol = jnp.stack([d.lo - Az, Az - d.hi])
     yy = jnp.concatenate([y, y_box])
     # Wrong sign: y < 0 on an upper side, y > 0 on a lower side (equality rows: free sign).
