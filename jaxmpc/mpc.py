@@ -9,7 +9,8 @@ steps; a fixed point satisfies the first-order conditions of OCP 1).
 Warm starts: the QP variables are the stacked inputs `z = vec(u_0..u_{N-1})`, so the previous
 period's QP solution advanced by the period (`ocp.shift_solution`: primal, multipliers and with
 them the active set) seeds the next solve; inside the SQP each QP starts from the last one's
-solution. The terminal weight (`terminal_weight`) is solved once per OCP.
+solution. The terminal weight (`terminal_weight`) is solved once per OCP, and the controllers
+keep it between solves (`terminal_memo`: solved again only when its inputs change).
 
 The problem's types, `MPCSpec` (static) and `MPCParams` (traced), are in `jaxmpc.spec`.
 """

@@ -27,7 +27,10 @@ collects the disturbance, the plant/model mismatch and the linearization remaind
   remainder, no fixed point: it settles for every `eta_w`); `robust_support`: `robust_tube`
   and its support tightening. Both build the transition stack once and reduce only its
   `L (L + 1) / 2` nonzero blocks; the blocks' 2-norms come from a batched Jacobi eigenvalue
-  (`_jacobi`), one fused loop rather than one LAPACK call per block.
+  (`_jacobi`), one fused loop rather than one LAPACK call per block. `two_phase_support`:
+  `linear_support` where the matrix is one `G` over the first `m` stages and one `F` over the
+  rest (the proven tube: constant row Jacobian, one gain per phase), from the
+  `(N + 1) max(m, 1)` distinct blocks `F^a G^b`.
 * `terminal_radius`: the largest `eps` with `K x` inside the input box on `{x : ||x||_P <= eps}`.
 """
 

@@ -98,6 +98,24 @@ def _with_fallback(spec, params, ok, plan: Plan, x_start, fallback_us, warm) -> 
     return jax.lax.cond(ok, lambda: plan, fallback)
 
 
+def _plan_from(
+    spec, tube, nonlinear, x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, terminal
+):
+    """The plan for `x_start`, and its status and fallback flag: OCP 1 by SQP where
+    `nonlinear` (static), else OCP 2 (`terminal`: the `RiccatiSolution` of
+    `mpc.terminal_weight` at `t`)."""
+    model = linearize_guess(spec, params, guess)
+    tight = tightening(spec, params, gap, model, K_gap, K, tube)
+    args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
+    solve = solve_nonlinear_ocp if nonlinear else solve_linear_ocp
+    sol = solve(*args, warm_start=warm, model=model, terminal=terminal)
+    ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
+    plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
+    plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
+    status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
+    return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations
+
+
 def smooth_mpc(
     spec: MPCSpec, delay: int, tube: str = "robust", converge: bool = False
 ) -> Controller:
@@ -121,22 +139,8 @@ def smooth_mpc(
         raise TypeError(f"converge: expected a bool, got {converge!r}")
     m, N = delay, spec.horizon
 
-    def plan_from(x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, terminal, first):
-        """The plan for `x_start`, and its status and fallback flag (`terminal`: the
-        `RiccatiSolution` of `mpc.terminal_weight` at `t`)."""
-        model = linearize_guess(spec, params, guess)
-        tight = tightening(spec, params, gap, model, K_gap, K, tube)
-        args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
-        given = dict(warm_start=warm, model=model, terminal=terminal)
-        if first or converge:
-            sol = solve_nonlinear_ocp(*args, **given)
-        else:
-            sol = solve_linear_ocp(*args, **given)
-        ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
-        plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
-        plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
-        status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
-        return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations
+    def plan_from(*args, first):
+        return _plan_from(spec, tube, first or converge, *args)
 
     def init(x0, params):
         # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP.
@@ -149,7 +153,7 @@ def smooth_mpc(
         t0 = jnp.int32(0)
         terminal = terminal_memo(spec, params, t0)
         plan, status, fallback, _ = plan_from(
-            x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution, True
+            x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution, first=True
         )
         monitor = monitor_init(x0, fallback)
         return SmoothState(t0, plan, plan, status, fallback, monitor, terminal)
@@ -167,9 +171,8 @@ def smooth_mpc(
         fallback_us = stop_shift(active.nominal.us, m, params.u_safe)
         t = state.t + m
         terminal = terminal_memo(spec, params, t, state.terminal)
-        plan, status, fallback, qp_iterations = plan_from(
-            x_pred, guess, fallback_us, gap, active.K, K, warm, t, params, terminal.solution, False
-        )
+        args = (x_pred, guess, fallback_us, gap, active.K, K, warm, t, params, terminal.solution)
+        plan, status, fallback, qp_iterations = plan_from(*args, first=False)
         new = state._replace(
             active=active, next=plan, status=status, fallback=fallback | overrun, terminal=terminal
         )
