@@ -250,13 +250,9 @@ def linear_support(
     Returns `(Tube(radius, eta_w, settled, inf), h)`; `settled` is false only for a negative or
     non-finite `eta_w` (possible only under `jit`)."""
     check_tube_call(Acl, projection=projection, directions=directions, eta_w=eta_w)
-    eta = jnp.asarray(eta_w, Acl.dtype)
-    settled = jnp.isfinite(eta) & (eta >= 0.0)
-    eta = jnp.where(settled, eta, jnp.inf)
     stack = transition_stack(Acl)
-    radius = _scaled(eta, _unit_radius(stack, projection))
-    tube = Tube(radius, eta, settled, jnp.asarray(jnp.inf, Acl.dtype))
-    return tube, _scaled(eta, _unit_support(stack, directions))
+    unit = _unit_radius(stack, projection), _unit_support(stack, directions)
+    return _linear_tube(eta_w, *unit)
 
 
 def two_phase_support(
@@ -287,12 +283,18 @@ def two_phase_support(
     blocks = jnp.einsum("aij,bjk->abik", _powers(F, N + 1), _powers(G, width))
     blocks = blocks.reshape(-1, *F.shape)
     index = a * width + b
-    eta = jnp.asarray(eta_w, F.dtype)
+    unit_radius = _radius_of(blocks, k, L, projection, index)
+    return _linear_tube(eta_w, unit_radius, _support_of(blocks, k, L, directions, index))
+
+
+def _linear_tube(eta_w, unit_radius, unit_support) -> tuple[Tube, jax.Array]:
+    """`(Tube, h)` of exactly linear error dynamics from the unit radii `(L + 1,)` and unit
+    support `(L + 1, r)`: settled unless `eta_w` is negative or not finite."""
+    eta = jnp.asarray(eta_w, unit_radius.dtype)
     settled = jnp.isfinite(eta) & (eta >= 0.0)
     eta = jnp.where(settled, eta, jnp.inf)
-    radius = _scaled(eta, _radius_of(blocks, k, L, projection, index))
-    tube = Tube(radius, eta, settled, jnp.asarray(jnp.inf, F.dtype))
-    return tube, _scaled(eta, _support_of(blocks, k, L, directions, index))
+    tube = Tube(_scaled(eta, unit_radius), eta, settled, jnp.asarray(jnp.inf, eta.dtype))
+    return tube, _scaled(eta, unit_support)
 
 
 def _powers(M: jax.Array, count: int) -> jax.Array:

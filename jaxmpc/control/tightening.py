@@ -156,17 +156,17 @@ def _proven(params, Acl, directions, bounded, linear, m):
     """The tube of the exactly linear rows `linear` alone: their block of `Acl`, the
     directions' columns on them, no remainder term. Where this runs (`is_decoupled`), the
     rows' Jacobian is the same at every stage and each phase has one gain, so the block is
-    one matrix over the `m` gap stages and one over the plan's: `tube.two_phase_support`."""
+    one matrix over the `m` gap stages and one over the plan's (`tube.two_phase_support`; stages
+    `0` and `m` stand for them)."""
     index = jnp.asarray(linear)
-    block = Acl[:, index][:, :, index]
-    L = block.shape[0]
+    G, F = (Acl[j][index][:, index] for j in (0, m))
     projection = None
     if tuple(bounded) != tuple(linear):
         projection = jnp.eye(len(linear), dtype=Acl.dtype)[
             jnp.asarray([linear.index(r) for r in bounded])
         ]
-    G, F = block[0], block[m]
-    bound, h = two_phase_support(G, F, m, L - m, params.eta_w, directions[:, index], projection)
+    N = Acl.shape[0] - m
+    bound, h = two_phase_support(G, F, m, N, params.eta_w, directions[:, index], projection)
     return bound, h, bound.settled
 
 
