@@ -29,11 +29,28 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     `L[k, k-1] = A[k]` (`A: (N, n, n)`; `A[0]` is unused), `Y: (N, n, c)` in blocks of rows.
 
     Row block `k` of the result is `sum_{j<=k} A[k] A[k-1] ... A[j+1] Y[j]`: the states of
-    `x_k = A[k] x_{k-1} + Y[k]` (`x_{-1} = 0`) for every column at once. `L` is nilpotent, so
+    `x_k = A[k] x_{k-1} + Y[k]` (`x_{-1} = 0`) for every column at once. By platform
+    (`lax.platform_dependent`, resolved when lowering): on a CPU the recursion as a `lax.scan`
+    (one small product per stage), elsewhere log-depth doubling (`_doubling_solve`: fewer,
+    larger kernels). On the 2-core CPU the scan took 25-47 us against 76-106 us for the
+    doubling (N = 30, n = 5, c = 91, in a compiled loop), and the smooth-MPC loop 7% less."""
+    return jax.lax.platform_dependent(A, Y, cpu=_scan_solve, default=_doubling_solve)
+
+
+def _scan_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
+    def stage(x, inputs):
+        A_k, Y_k = inputs
+        x = A_k @ x + Y_k
+        return x, x
+
+    return jax.lax.scan(stage, jnp.zeros_like(Y[0]), (A, Y))[1]
+
+
+def _doubling_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
+    """`bidiagonal_solve` by doubling: `L` is nilpotent, so
     `(I - L)^{-1} = (I + L)(I + L^2)(I + L^4)...`: `ceil(log2 N)` doublings of two batched
     products each (`L^d` is block-subdiagonal at distance `d`, its blocks the products of `d`
-    consecutive `A[k]`), in place of a scan over `N` stages, whose per-stage loop overhead
-    dominated on a CPU."""
+    consecutive `A[k]`), in place of a scan over `N` stages."""
     N = A.shape[0]
     M, d = A, 1  # M[k] = A[k] A[k-1] ... A[k-d+1] for k >= d (entries k < d unused)
     while d < N:

@@ -82,7 +82,7 @@ def prediction_matrices(model: AffineModel, x0: jax.Array):
 
     With `X = (x_1..x_N)` the dynamics read `(I - L) X = B U + e`, `L` block-subdiagonal
     (`L[k, k-1] = A_k`), `B = blkdiag(B_k)`, `e = (A_0 x0 + c_0, c_1, ..., c_{N-1})`: one
-    `_linalg.bidiagonal_solve` for the columns `[B | e]` (log-depth doubling, not a scan)."""
+    `_linalg.bidiagonal_solve` for the columns `[B | e]` (a scan on a CPU, doubling elsewhere)."""
     A, B, c = model
     N, nx, nu = B.shape
     e = c.at[0].add(A[0] @ x0)

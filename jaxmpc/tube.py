@@ -88,7 +88,7 @@ def transition_stack(Acl: jax.Array) -> jax.Array:
 
     `Phi(k, s + 1) = Acl_{k-1} ... Acl_{s+1}` is block `(k - 1, s)` of `(I - L)^{-1}`,
     `L[j, j-1] = Acl_j` (`Acl_0` only ever multiplies `e_0 = 0`): one
-    `_linalg.bidiagonal_solve` of the block identity (log-depth doubling, not a scan)."""
+    `_linalg.bidiagonal_solve` of the block identity (a scan on a CPU, doubling elsewhere)."""
     L, n, _ = Acl.shape
     eye = jnp.einsum("ab,kj->kajb", jnp.eye(n, dtype=Acl.dtype), jnp.eye(L, dtype=Acl.dtype))
     inverse = bidiagonal_solve(Acl, eye.reshape(L, n, L * n)).reshape(L, n, L, n)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from jaxmpc import _linalg
 from jaxmpc.linearize import AffineModel
 from jaxmpc.ocp import (
     LQOCP,
@@ -84,6 +85,23 @@ def test_condensed_plan_reproduces_rollout():
     # Causality: u_j does not affect x_k for k <= j (S[k, j] = 0 for j > k - 1).
     for k in range(N):
         np.testing.assert_array_equal(S[k, :, k + 1 :], 0.0)
+
+
+@pytest.mark.parametrize("branch", ["bidiagonal_solve", "_doubling_solve"])
+@pytest.mark.parametrize("stages", [1, 2, 7, 16, 30])
+def test_bidiagonal_solve_equals_dense_solve(branch, stages):
+    # The CPU runs the scan branch of `bidiagonal_solve`; the doubling one (other platforms)
+    # is called directly. Reference: numpy's dense solve of (I - L) X = Y.
+    solve = getattr(_linalg, branch)
+    rng = np.random.default_rng(stages)
+    n, c = 4, 6
+    A = rng.normal(size=(stages, n, n)) * 0.7
+    Y = rng.normal(size=(stages, n, c))
+    M = np.eye(stages * n)
+    for k in range(1, stages):
+        M[k * n : (k + 1) * n, (k - 1) * n : k * n] = -A[k]
+    expected = np.linalg.solve(M, Y.reshape(stages * n, c)).reshape(stages, n, c)
+    np.testing.assert_allclose(solve(jnp.asarray(A), jnp.asarray(Y)), expected, atol=1e-12)
 
 
 @jax.jit
