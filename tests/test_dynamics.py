@@ -117,6 +117,12 @@ def test_position_jacobian_is_derivative_of_forward_kinematics():
             axis=1,
         )
         np.testing.assert_allclose(arm.position_jacobian(th, PARAMS), fd, rtol=1e-8, atol=1e-9)
+        # The vector field (written as elementwise sums) is [J(th); I] u with this Jacobian.
+        u = rng.uniform(-0.2, 0.2, 3)
+        x = np.concatenate([rng.uniform(-1, 1, 2), th])
+        np.testing.assert_allclose(
+            arm.vector_field(x, u, PARAMS), np.concatenate([fd @ u, u]), rtol=1e-8, atol=1e-9
+        )
 
 
 @pytest.mark.parametrize("elbow", [1, -1])
