@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import sys
 import time
@@ -33,6 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from bench import machine_info, pin_to_cores  # noqa: E402
+from xla_floor import write_report  # noqa: E402
 
 from jaxmpc import _linalg, ocp, tube  # noqa: E402
 from jaxmpc.arm import model as arm  # noqa: E402
@@ -95,21 +95,18 @@ def kernel_rows() -> list[dict]:
     for name, solve in SOLVES.items():
         us = in_loop_us(lambda y, a, f=solve: f(a, y), Y, A)
         err = float(jnp.max(jnp.abs(solve(A, Y) - reference)))
-        rows.append({"kernel": "bidiagonal_solve N=30 n=5 c=91", "form": name, "us": us,
-                     "max_abs_diff": err})  # fmt: skip
+        rows.append(_row("bidiagonal_solve N=30 n=5 c=91", name, us, err))
     params = arm.ArmParams(jnp.asarray(arm.PAPER_LENGTHS))
     x0 = jnp.asarray([0.3, 0.4, 2.0, 1.0, 0.5])
     us_ = 0.1 * jnp.cos(jnp.arange(90.0)).reshape(30, 3)
-    shipped = rk4(arm.vector_field, 0.1)
-    xs = rollout(shipped, x0, us_, params)
+    xs = rollout(rk4(arm.vector_field, 0.1), x0, us_, params)
     for name, field in FIELDS.items():
         F = rk4(field, 0.1)
         diff = float(jnp.max(jnp.abs(rollout(F, x0, us_, params) - xs)))
-        rows.append({"kernel": "arm RK4 rollout, 30 steps", "form": name, "max_abs_diff": diff,
-                     "us": in_loop_us(lambda x, u, F=F: rollout(F, x, u, params), x0, us_)})
-        rows.append({"kernel": "arm RK4 linearization, 30 stages", "form": name,
-                     "us": in_loop_us(lambda x, u, F=F: linearize_trajectory(F, x, u, params),
-                                      xs[:-1], us_)})  # fmt: skip
+        us = in_loop_us(lambda x, u, F=F: rollout(F, x, u, params), x0, us_)
+        rows.append(_row("arm RK4 rollout, 30 steps", name, us, diff))
+        us = in_loop_us(lambda x, u, F=F: linearize_trajectory(F, x, u, params), xs[:-1], us_)
+        rows.append(_row("arm RK4 linearization, 30 stages", name, us))
     return rows
 
 
@@ -136,10 +133,19 @@ def loop_rows(repeats: int) -> list[dict]:
             times[key].append(time.perf_counter() - start)
     shipped = out["scan", "elementwise"]
     return [
-        {"kernel": "smooth-MPC loop, 300 samples", "form": f"{solve} + {field}",
-         "us": float(np.median(t) * 1e6), "max_abs_diff": float(jnp.max(jnp.abs(out[solve, field] - shipped)))}
+        _row(
+            "smooth-MPC loop, 300 samples",
+            f"{solve} + {field}",
+            float(np.median(t) * 1e6),
+            float(jnp.max(jnp.abs(out[solve, field] - shipped))),
+        )
         for (solve, field), t in times.items()
-    ]  # fmt: skip
+    ]
+
+
+def _row(kernel, form, us, max_abs_diff=None) -> dict:
+    row = {"kernel": kernel, "form": form, "us": us}
+    return row if max_abs_diff is None else {**row, "max_abs_diff": max_abs_diff}
 
 
 def main(argv=None):
@@ -152,27 +158,18 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     rows = kernel_rows() + loop_rows(args.repeats)
     result = {"machine": machine_info(), "cores": args.cores, "cpu_affinity": cores, "rows": rows}
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "cpu_forms.json"), "w") as f:
-        json.dump(result, f, indent=1)
-    md = [
-        "# Two forms of the same computation on this CPU (float64)",
-        "",
-        f"Machine: {result['machine']['processor']}, cores in use {cores} (`--cores "
-        f"{args.cores}`), jax {jax.__version__}. Shipped: scan (CPU) and elementwise.",
-        "",
+    table = [
         "| computation | form | median ms | max abs diff to shipped |",
         "|---|---|---|---|",
         *(
             f"| {r['kernel']} | {r['form']} | {r['us'] / 1e3:.4g} | "
-            f"{r['max_abs_diff']:.2g} |" if "max_abs_diff" in r else
-            f"| {r['kernel']} | {r['form']} | {r['us'] / 1e3:.4g} | n/a |"
+            + (f"{r['max_abs_diff']:.2g} |" if "max_abs_diff" in r else "n/a |")
             for r in rows
         ),
-    ]  # fmt: skip
-    with open(os.path.join(args.out, "cpu_forms.md"), "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
+    ]
+    title = "# Two forms of the same computation on this CPU (float64)"
+    note = " Shipped: scan (CPU) and elementwise."
+    write_report(args.out, "cpu_forms", result, title, note, table)
 
 
 if __name__ == "__main__":

@@ -88,23 +88,38 @@ def main(argv=None):
         "median_us": rows,
         "ocp2_scheduled_ops": scheduled_ops(hlo),
     }
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "xla_floor.json"), "w") as f:
-        json.dump(result, f, indent=1)
-    md = [
+    write_report(
+        args.out,
+        "xla_floor",
+        result,
         "# XLA's per-kernel floor on this CPU (float64)",
         "",
-        f"Machine: {result['machine']['processor']}, cores in use {cores} (`--cores "
-        f"{args.cores}`), jax {jax.__version__}.",
+        [
+            "| operation | median us |",
+            "|---|---|",
+            *(f"| {k} | {v:.1f} |" for k, v in rows.items()),
+            "",
+            f"Operations XLA schedules in one compiled OCP 2 (N = 30, every branch counted): "
+            f"{result['ocp2_scheduled_ops']}.",
+        ],
+    )
+
+
+def write_report(out_dir, name, result, title, note, table) -> None:
+    """`result` (with `machine`, `cores`, `cpu_affinity`) as `<name>.json` and a Markdown page
+    `<name>.md` (title, machine line plus `note`, then the lines of `table`), printed too."""
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, f"{name}.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    md = [
+        title,
         "",
-        "| operation | median us |",
-        "|---|---|",
-        *(f"| {k} | {v:.1f} |" for k, v in rows.items()),
+        f"Machine: {result['machine']['processor']}, cores in use {result['cpu_affinity']} "
+        f"(`--cores {result['cores']}`), jax {jax.__version__}.{note}",
         "",
-        f"Operations XLA schedules in one compiled OCP 2 (N = 30, every branch counted): "
-        f"{result['ocp2_scheduled_ops']}.",
+        *table,
     ]
-    with open(os.path.join(args.out, "xla_floor.md"), "w") as f:
+    with open(os.path.join(out_dir, f"{name}.md"), "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))
 
