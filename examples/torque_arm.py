@@ -35,7 +35,7 @@ from _common import compare, loops, print_rows  # noqa: E402
 
 from jaxmpc.disturbance import largest_disturbance  # noqa: E402
 from jaxmpc.dynamics import rk4  # noqa: E402
-from jaxmpc.plant import Plant  # noqa: E402
+from jaxmpc.plant import Plant, additive_plant  # noqa: E402
 from jaxmpc.problem import setup  # noqa: E402
 
 MASS, LENGTH, DAMPING, GRAVITY = 1.0, 0.5, 0.1, 0.5
@@ -92,15 +92,7 @@ def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0):
 
 def plant() -> Plant:
     """The nominal RK4 step plus the additive disturbance `w: (4,)`."""
-    fine = rk4(vector_field, DELTA)
-    return Plant(
-        init=lambda x0, p: x0,
-        step=lambda x, u, w, p: fine(x, u, p) + w,
-        measure=lambda x, p: x,
-        params=(),
-        nx=4,
-        nu=2,
-    )
+    return additive_plant(rk4(vector_field, DELTA), nx=4, nu=2)
 
 
 def main(argv=None):

@@ -83,6 +83,7 @@ from .control import time_triggered_mpc as time_triggered_mpc
 
 # simulate
 from .plant import Plant as Plant
+from .plant import additive_plant as additive_plant
 from .simulate import Trajectory as Trajectory
 from .simulate import sample_disturbance as sample_disturbance
 from .simulate import simulate as simulate
@@ -161,6 +162,7 @@ __all__ = [
     "time_triggered_mpc",
     # simulate
     "Plant",
+    "additive_plant",
     "Trajectory",
     "sample_disturbance",
     "simulate",

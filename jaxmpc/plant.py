@@ -14,6 +14,8 @@ per-sample disturbance. Each plant's docstring says how it applies `w`.
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+from . import _checks as checks
+
 
 class Plant(NamedTuple):
     """A plant as `init`/`step`/`measure` functions; `params` is its default parameter pytree."""
@@ -24,3 +26,32 @@ class Plant(NamedTuple):
     params: Any
     nx: int
     nu: int
+
+
+def additive_plant(step: Callable[..., Any], nx: int, nu: int, params: Any = ()) -> Plant:
+    """The plant `x+ = step(x, u, p) + w` with the state measured exactly: the paper's
+    `x(t+1) = f(x(t), u(t)) + w(t)` for a discrete model `step(x: (nx,), u: (nu,), p) -> (nx,)`
+    of your own (e.g. `jaxmpc.rk4` of a vector field, finer than the controller's model).
+    `params` is the default parameter pytree passed as `p`; `w: (nx,)` is added to the whole
+    state, in the state's dtype.
+
+    Examples:
+        >>> plant = jaxmpc.additive_plant(lambda x, u, p: x + 0.1 * u, nx=2, nu=2)
+        >>> x = plant.init(jnp.zeros(2), plant.params)
+        >>> plant.step(x, jnp.ones(2), jnp.array([0.0, 1.0]), plant.params).tolist()
+        [0.1, 1.1]
+    """
+    checks.callable_("step", step)
+    checks.integer("nx", nx)
+    checks.integer("nu", nu)
+
+    def init(x0, p):
+        return x0
+
+    def disturbed(x, u, w, p):
+        return (step(x, u, p) + w).astype(x.dtype)
+
+    def measure(x, p):
+        return x
+
+    return Plant(init, disturbed, measure, params, nx, nu)

@@ -33,6 +33,7 @@ PUBLIC = {
     "StepInfo",
     "Trajectory",
     "Tube",
+    "additive_plant",
     "analytic_arm_plant",
     "arm_setup",
     "robust_tube",

@@ -222,3 +222,32 @@ def test_exact_step_keeps_offset_and_matches_fine_integration():
     u = jnp.full(3, np.pi / 16)
     gap = jnp.linalg.norm(euler(arm.vector_field, delta)(x, u, PARAMS) - step(x, u, PARAMS))
     assert gap > 1e-4
+
+
+def test_additive_plant_adds_the_disturbance_to_the_model_step():
+    from jaxmpc import additive_plant, analytic_arm_plant
+
+    rng = np.random.default_rng(5)
+    F = arm.exact_step(0.1)
+    plant = analytic_arm_plant(0.1)  # built on additive_plant
+    own = additive_plant(F, arm.NX, arm.NU, PARAMS)
+    assert (own.nx, own.nu) == (arm.NX, arm.NU)
+    for _ in range(3):
+        theta = rng.uniform(LIMITS.x_lower[2:], LIMITS.x_upper[2:])
+        x = np.concatenate([np.asarray(arm.forward_kinematics(theta, PARAMS)), theta])
+        u, w = rng.uniform(-0.2, 0.2, 3), rng.normal(size=5) * 1e-3
+        expected = np.asarray(F(x, u, PARAMS)) + w
+        for p in (plant, own):
+            state = p.init(jnp.asarray(x), p.params)
+            np.testing.assert_array_equal(p.measure(state, p.params), x)
+            np.testing.assert_allclose(p.step(state, u, w, p.params), expected, rtol=1e-15)
+    # The disturbance is cast to the state's dtype; bad arguments are named.
+    x32 = jnp.zeros(2, jnp.float32)
+    out = additive_plant(lambda x, u, p: x + u, 2, 2).step(x32, x32, jnp.ones(2), ())
+    assert out.dtype == jnp.float32
+    with pytest.raises(TypeError, match="step"):
+        additive_plant(None, 2, 2)
+    with pytest.raises(ValueError, match="nx"):
+        additive_plant(lambda x, u, p: x, 0, 2)
+    with pytest.raises(TypeError, match="nu"):
+        additive_plant(lambda x, u, p: x, 2, 2.0)

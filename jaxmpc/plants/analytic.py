@@ -5,20 +5,9 @@
 """
 
 from ..arm.model import NU, NX, ArmParams, exact_step, paper_params
-from ..plant import Plant
+from ..plant import Plant, additive_plant
 
 
 def analytic_arm_plant(delta: float, params: ArmParams | None = None) -> Plant:
     """The exact arm at sampling interval `delta` (default parameters: the paper's links)."""
-    exact = exact_step(delta)
-
-    def init(x0, params):
-        return x0
-
-    def step(x, u, w, params):
-        return (exact(x, u, params) + w).astype(x.dtype)
-
-    def measure(x, params):
-        return x
-
-    return Plant(init, step, measure, paper_params() if params is None else params, NX, NU)
+    return additive_plant(exact_step(delta), NX, NU, paper_params() if params is None else params)
