@@ -1,0 +1,100 @@
+"""`_linalg.bidiagonal_solve`'s two forms on the default device: the platform rule's evidence.
+
+    python benchmarks/gpu_forms.py [--out DIR]
+
+Times the scan (`_scan_solve`, the CPU's branch) and the doubling (`_doubling_solve`, every
+other platform's) of `(I - L)^{-1} Y` (N = 30, n = 5, 91 columns: the condensing's shape), one
+problem and a `vmap` batch (`--batch`, 1024), float32 and float64, inside a compiled `fori_loop`
+(100 calls, 10 for the batch; median of 5), on `jax.devices()[0]`; checks both against each
+other. Results go to `benchmarks/results/gpu_forms-<platform>.{json,md}`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxmpc import _linalg  # noqa: E402
+
+FORMS = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
+
+
+def loop_us(solve, A, Y, calls=100, repeats=5) -> float:
+    def loop(A, Y):
+        def body(_, carry):
+            acc, Y = carry
+            X = solve(A, Y)
+            total = jnp.sum(X)
+            return acc + total, Y + (1e-30 * total).astype(Y.dtype)
+
+        return jax.lax.fori_loop(0, calls, body, (jnp.zeros((), Y.dtype), Y))[0]
+
+    compiled = jax.jit(loop).lower(A, Y).compile()
+    jax.block_until_ready(compiled(A, Y))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(A, Y))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) / calls * 1e6)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=1024, help="the vmap batch size")
+    ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    device = jax.devices()[0]
+    rng = np.random.default_rng(0)
+    rows = []
+    for dtype in (jnp.float32, jnp.float64):
+        for batch in (None, args.batch):
+            shape = () if batch is None else (batch,)
+            A = jnp.asarray(np.eye(5) + 0.05 * rng.standard_normal((*shape, 30, 5, 5)), dtype)
+            Y = jnp.asarray(rng.standard_normal((*shape, 30, 5, 91)), dtype)
+            out = {}
+            for name, solve in FORMS.items():
+                f = solve if batch is None else jax.vmap(solve)
+                out[name] = f(A, Y)
+                us = loop_us(f, A, Y, calls=100 if batch is None else 10)
+                rows.append(
+                    {"dtype": jnp.dtype(dtype).name, "batch": batch or 1, "form": name, "us": us}
+                )
+            diff = float(jnp.max(jnp.abs(out["scan"] - out["doubling"])))
+            for r in rows[-2:]:
+                r["max_abs_diff_scan_doubling"] = diff
+    result = {"device": str(device), "device_kind": device.device_kind, "jax": jax.__version__,
+              "host": platform.node(), "rows": rows}  # fmt: skip
+    os.makedirs(args.out, exist_ok=True)
+    stem = os.path.join(args.out, f"gpu_forms-{device.platform}")
+    with open(stem + ".json", "w") as f:
+        json.dump(result, f, indent=1)
+    md = [
+        f"# bidiagonal_solve's forms on {device.device_kind} ({device.platform})",
+        "",
+        f"jax {jax.__version__}; one call inside a compiled loop of 100.",
+        "",
+        "| dtype | batch | form | median us per call | max abs diff scan vs doubling |",
+        "|---|---|---|---|---|",
+        *(f"| {r['dtype']} | {r['batch']} | {r['form']} | {r['us']:.1f} | "
+          f"{r['max_abs_diff_scan_doubling']:.2g} |" for r in rows),
+    ]  # fmt: skip
+    with open(stem + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
