@@ -32,8 +32,9 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     `x_k = A[k] x_{k-1} + Y[k]` (`x_{-1} = 0`) for every column at once. By platform
     (`lax.platform_dependent`, resolved when lowering): on a CPU the recursion as a `lax.scan`
     (one small product per stage), elsewhere log-depth doubling (`_doubling_solve`: fewer,
-    larger kernels). On the 2-core CPU the scan took 25-47 us against 76-106 us for the
-    doubling (N = 30, n = 5, c = 91, in a compiled loop), and the smooth-MPC loop 7% less."""
+    larger kernels). On the 2-core CPU (`benchmarks/cpu_forms.py`) the scan took 25 us
+    against 56 us for the doubling (N = 30, n = 5, c = 91, in a compiled loop) and the
+    smooth-MPC loop 76 ms against 87 ms; `benchmarks/gpu_forms.py` times both elsewhere."""
     return jax.lax.platform_dependent(A, Y, cpu=_scan_solve, default=_doubling_solve)
 
 

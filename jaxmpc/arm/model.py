@@ -98,8 +98,8 @@ def vector_field(x: jax.Array, u: jax.Array, params: ArmParams) -> jax.Array:
 
     `J(th) u` is written as two sums of elementwise products, not as the `(2, 3) @ (3,)`
     product: on a CPU, XLA then fuses a whole RK4 step into a few kernels, where each small
-    product was a kernel of its own (a 30-step rollout took ~10 us against 26-51 us, its
-    linearization 17-29 us against 117-126 us, bit-identical results)."""
+    product was a kernel of its own (`benchmarks/cpu_forms.py`: a 30-step rollout 4 us
+    against 23 us, its linearization 17 us against 57 us; results equal to 6e-17)."""
     theta, speed = x[2:], params.lengths * u
     tip = jnp.stack([-jnp.sum(speed * jnp.sin(theta)), jnp.sum(speed * jnp.cos(theta))])
     return jnp.concatenate([tip, u])
