@@ -88,9 +88,8 @@ def linearize_guess(spec: MPCSpec, params: MPCParams, guess: Prediction) -> Affi
 
 def terminal_weight(spec: MPCSpec, params: MPCParams, t) -> RiccatiSolution:
     """`spec.lqr` at the reference state of sample `t + N` (the end of the horizon of a plan
-    starting at sample `t`): its `P` is the terminal weight."""
-    x_ref_N = reference_window(params, t, spec.horizon + 1)[-1]
-    return spec.lqr(x_ref_N, params.model, params.Q, params.R)
+    starting at sample `t`): its `P` is the terminal weight (`terminal_memo` without a memo)."""
+    return terminal_memo(spec, params, t).solution
 
 
 class TerminalMemo(NamedTuple):
