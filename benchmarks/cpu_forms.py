@@ -31,6 +31,7 @@ import bench_instances as bi  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _timing import in_loop_us  # noqa: E402
 from bench import machine_info, pin_to_cores  # noqa: E402
 from xla_floor import write_report  # noqa: E402
 
@@ -49,28 +50,6 @@ def product_vector_field(x, u, params):
 
 SOLVES = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
 FIELDS = {"elementwise": arm.vector_field, "product": product_vector_field}
-
-
-def in_loop_us(fn, *args, calls=200, repeats=7) -> float:
-    """Median microseconds of one `fn(*args)` inside a compiled loop of `calls` (each call's
-    whole output is summed into the next call's first argument, so none is hoisted)."""
-
-    def loop(first, *rest):
-        def body(_, carry):
-            acc, x = carry
-            total = sum(jnp.sum(leaf) for leaf in jax.tree.leaves(fn(x, *rest)))
-            return acc + total, x + 1e-300 * total
-
-        return jax.lax.fori_loop(0, calls, body, (jnp.zeros((), first.dtype), first))[0]
-
-    compiled = jax.jit(loop).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - start)
-    return float(np.median(times) / calls * 1e6)
 
 
 @contextlib.contextmanager
@@ -112,7 +91,7 @@ def kernel_rows() -> list[dict]:
 
 def loop_rows(repeats: int) -> list[dict]:
     problem = bi.make_problem(300, arm.PAPER_HORIZON, bound_samples=2_000)
-    args = (jnp.asarray(problem.task.x0), problem.w, None)
+    x0 = jnp.asarray(problem.task.x0)
     compiled, out = {}, {}
     for solve in SOLVES:
         for field in FIELDS:
@@ -121,7 +100,7 @@ def loop_rows(repeats: int) -> list[dict]:
                     problem.task.reference, horizon=arm.PAPER_HORIZON, bound_samples=2_000
                 )
                 loop = closed_loop(make_controller("smooth", setup.spec), problem.plant)
-                call = (*args[:2], setup.params)
+                call = (x0, problem.w, setup.params)
                 compiled[solve, field] = (loop.lower(*call).compile(), call)
             out[solve, field] = jax.block_until_ready(compiled[solve, field][0](*call)).xs
     times = {key: [] for key in compiled}

@@ -16,38 +16,18 @@ import json
 import os
 import platform
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
+sys.path[:0] = [HERE, os.path.dirname(HERE)]
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _timing import in_loop_us  # noqa: E402
 
 from jaxmpc import _linalg  # noqa: E402
 
 FORMS = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
-
-
-def loop_us(solve, A, Y, calls=100, repeats=5) -> float:
-    def loop(A, Y):
-        def body(_, carry):
-            acc, Y = carry
-            X = solve(A, Y)
-            total = jnp.sum(X)
-            return acc + total, Y + (1e-30 * total).astype(Y.dtype)
-
-        return jax.lax.fori_loop(0, calls, body, (jnp.zeros((), Y.dtype), Y))[0]
-
-    compiled = jax.jit(loop).lower(A, Y).compile()
-    jax.block_until_ready(compiled(A, Y))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(A, Y))
-        times.append(time.perf_counter() - start)
-    return float(np.median(times) / calls * 1e6)
 
 
 def main(argv=None):
@@ -68,7 +48,8 @@ def main(argv=None):
             for name, solve in FORMS.items():
                 f = solve if batch is None else jax.vmap(solve)
                 out[name] = f(A, Y)
-                us = loop_us(f, A, Y, calls=100 if batch is None else 10)
+                calls = 100 if batch is None else 10
+                us = in_loop_us(lambda y, a, f=f: f(a, y), Y, A, calls=calls, repeats=5)
                 rows.append(
                     {"dtype": jnp.dtype(dtype).name, "batch": batch or 1, "form": name, "us": us}
                 )

@@ -19,7 +19,6 @@ import json
 import os
 import re
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 for _path in (HERE, os.path.dirname(HERE)):
@@ -30,20 +29,10 @@ import bench_instances as bi  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _timing import median_us  # noqa: E402
 from bench import machine_info, pin_to_cores  # noqa: E402
 
 FREE = ("parameter", "constant", "tuple", "get-tuple-element", "bitcast")
-
-
-def median_us(fn, *args, calls=500) -> float:
-    compiled = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
-    ts = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        ts.append(time.perf_counter() - start)
-    return float(np.median(ts) * 1e6)
 
 
 def scheduled_ops(hlo_text: str) -> int:
