@@ -320,21 +320,21 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
     case = f"ocp2_reaching_N{N}_K{len(inst)}"
     agree = {r["solver"]: r.get("agree", False) for r in corr.rows}
     rows, notes = [], []
-    args = [(params, *inst.args(k)) for k in range(len(inst))]
+    # As in the controllers, the terminal weight (a Riccati equation of the reference at the
+    # horizon's end, which their TerminalMemo solves only when that reference changes) is an
+    # input; the second row solves it inside every call.
+    terminals = bi.terminal_weights(spec, params, inst)
+    args = [(params, *inst.args(k), terminals[k]) for k in range(len(inst))]
     t = measure(corr.ocp2, args, repeats)
-    rows.append(
-        emit(
-            {
-                "stage": "ocp2_single",
-                "case": case,
-                "solver": "jaxmpc",
-                "scope": "linearize+condense+solve",
-                "compile_s": corr.ocp2_compile_s,
-                **stats_of(t),
-                "agree": agree.get("jaxmpc"),
-            }
-        )
-    )
+    t_dare = measure(corr.ocp2, [(params, *inst.args(k)) for k in range(len(inst))], repeats)
+    for solver, scope, timing, compile_s in (
+        ("jaxmpc", "linearize+condense+solve (terminal weight given)", t, t["compile_s"]),
+        ("jaxmpc+terminal", "terminal Riccati+linearize+condense+solve", t_dare, None),
+    ):
+        row = {"stage": "ocp2_single", "case": case, "solver": solver, "scope": scope}
+        if compile_s is not None:
+            row["compile_s"] = compile_s
+        rows.append(emit({**row, **stats_of(timing), "agree": agree.get("jaxmpc")}))
     if qp_bench is not None:
         from jaxmpc.solvers.qp import QP
 

@@ -29,6 +29,7 @@ from jaxmpc.mpc import (
     shift_guess,
     solve_linear_ocp,
     solve_nonlinear_ocp,
+    terminal_weight,
 )
 from jaxmpc.ocp import Prediction, condense
 from jaxmpc.plants.analytic import analytic_arm_plant
@@ -116,14 +117,23 @@ def record_ocp2_instances(problem: Problem, count: int | None = None, delay=None
 @functools.cache  # one jitted function per spec: its compiled executables are reused
 def ocp2_function(spec):
     """The jitted OCP 2 of one instance: linearize + condense + QP in one call,
-    `(params, x0, guess_xs, guess_us, t, x_tight, u_tight) -> (z, status, qp iterations)`."""
+    `(params, x0, guess_xs, guess_us, t, x_tight, u_tight, terminal=None) -> (z, status, qp
+    iterations)`. `terminal`: the terminal weight `terminal_weight(spec, params, t)` where the
+    caller holds it (the controllers keep it in a `TerminalMemo` and solve its Riccati
+    equation only when the reference at the horizon's end changes); `None` solves it inside."""
 
-    def f(params, x0, guess_xs, guess_us, t, x_tight, u_tight):
+    def f(params, x0, guess_xs, guess_us, t, x_tight, u_tight, terminal=None):
         guess = Prediction(guess_xs, guess_us)
-        sol = solve_linear_ocp(spec, params, x0, guess, t, x_tight, u_tight)
+        sol = solve_linear_ocp(spec, params, x0, guess, t, x_tight, u_tight, terminal=terminal)
         return sol.qp.z, sol.status, sol.qp.iterations
 
     return jax.jit(f)
+
+
+def terminal_weights(spec, params, inst: OCP2Instances) -> list:
+    """`terminal_weight(spec, params, t)` of each instance (the `terminal` of `ocp2_function`)."""
+    weights = jax.jit(jax.vmap(lambda t: terminal_weight(spec, params, t)))(jnp.asarray(inst.t))
+    return [jax.tree.map(lambda x, k=k: x[k], weights) for k in range(len(inst))]
 
 
 def ocp1_function(spec):

@@ -13,6 +13,7 @@ the state bounds become the rows `x_lower - X_free <= S U <= x_upper - X_free`: 
 joint coordinates these rows are cumulative sums of the inputs.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from . import native
 from ._linalg import bidiagonal_solve
 from .linearize import AffineModel
 from .solvers.qp import QP, QPSolution
@@ -99,9 +101,20 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     """
     check_ocp(ocp)
     check_lqocp(ocp, state_rows)
+    nx = ocp.model.A.shape[-1]
+    rows = tuple(range(nx)) if state_rows is None else tuple(int(r) for r in state_rows)
+    dtype = jnp.result_type(*jax.tree.leaves(ocp))
+    ocp = jax.tree.map(lambda x: jnp.asarray(x, dtype), ocp)
+    if not native.available(dtype):
+        return _condense(ocp, rows)
+    return jax.lax.platform_dependent(
+        ocp, cpu=lambda o: _condense_native(o, rows), default=lambda o: _condense(o, rows)
+    )
+
+
+def _condense(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
     A, B, _ = ocp.model
     N, nx, nu = B.shape
-    rows = tuple(range(nx)) if state_rows is None else tuple(state_rows)
     # Only the symmetric part of a weight enters the cost.
     ocp = ocp._replace(Q=_sym(ocp.Q), R=_sym(ocp.R), P=_sym(ocp.P))
     X_free, S = prediction_matrices(ocp.model, ocp.x0)
@@ -116,6 +129,41 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     l = (ocp.x_lower[:, idx] - X_free[:, idx]).reshape(-1)
     u = (ocp.x_upper[:, idx] - X_free[:, idx]).reshape(-1)
     return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _condense_native(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
+    """`_condense` as one native CPU kernel (`jaxmpc.native`, ``src/condense.cc``: the same
+    recursions, results equal to rounding); its tangents are `_condense`'s."""
+    A, B, c = ocp.model
+    N, nx, nu = B.shape
+    n, r, dtype = N * nu, len(rows), B.dtype
+    shapes = ((n, n), (n,), (N * r, n), (N * r,), (N * r,))
+    H, g, C, l, u = jax.ffi.ffi_call(
+        native.target("condense", dtype),
+        tuple(jax.ShapeDtypeStruct(s, dtype) for s in shapes),
+        vmap_method="broadcast_all",
+    )(
+        A,
+        B,
+        c,
+        ocp.x0,
+        ocp.Q,
+        ocp.R,
+        ocp.P,
+        ocp.x_ref,
+        ocp.u_ref,
+        ocp.x_lower,
+        ocp.x_upper,
+        state_rows=np.asarray(rows, np.int64),
+    )
+    return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
+
+
+@_condense_native.defjvp
+def _condense_native_jvp(rows, primals, tangents):
+    _, d_qp = jax.jvp(lambda o: _condense(o, rows), primals, tangents)
+    return _condense_native(primals[0], rows), d_qp
 
 
 def _hessian(A, B, W, S, R):

@@ -70,6 +70,17 @@ the interior point method run (``lax.cond``), and it alone reports infeasibility
 (``jax.custom_batching.custom_vmap``) runs the interior point method alone, as before the
 rounds existed (from a warm start, its first polish tries the same warm active set).
 
+On a CPU (`jax.lax.platform_dependent`, resolved when lowering), unbatched, where the native
+kernels are built (`jaxmpc.native`) and ``n <= COLD_MAX_N``, a dual active-set method in C++
+(Goldfarb-Idnani: from the unconstrained minimum, add the most violated side, keep the active
+multipliers nonnegative) takes the place of the rounds after the warm round (cold: at once).
+It ends with the same exact KKT check in C++; only an answer that passes is SOLVED, and
+otherwise the interior point method runs as before. It needs a positive definite ``H`` (the
+condensed OCP's is: ``R > 0``); a semidefinite one fails its Cholesky at once. On the bench's
+100 OCP-2 QPs (``benchmarks/bench.py``) it was accepted on all 100, cold, within 5e-14 of the
+interior point solution. Its iterations are not counted in ``iterations`` (the interior point
+method's), which stays 0 for every active-set answer.
+
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
 solution: with ``a`` the active rows, ``K = [[H, A_a'], [A_a, 0]]`` and
@@ -89,6 +100,7 @@ from jax import lax
 
 import jaxmpc.solvers._active_set_iter as _active_set_iter
 import jaxmpc.solvers._ipm as _ipm
+import jaxmpc.solvers._native_qp as _native_qp
 import jaxmpc.solvers._scaling as _scaling
 
 from ._contract import QP, QPSolution, attach_derivatives
@@ -279,14 +291,31 @@ def _solve_active_first(qp: QP, warm, max_iter: int, tol: float) -> _Result:
     def ipm(qp, warm):
         return _solve_ipm(qp, None if cold else warm, max_iter, tol)
 
+    def rounds_then_ipm(qp, warm, d, s, first, chk):
+        ws, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
+        return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
+
+    def rounds_path(qp, warm):  # the rounds, then the interior point method
+        d, s, first, chk = _active_set_iter.first_round(qp, warm[1], warm[2], tol)
+        later = lambda: rounds_then_ipm(qp, warm, d, s, first, chk)  # noqa: E731
+        return lax.cond(first.ok, lambda: fast(first), later)
+
+    def kernel_then_ipm(qp, warm):  # the native kernel; the interior point method where rejected
+        ws = _native_qp.solve(qp, tol)
+        return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
+
     @jax.custom_batching.custom_vmap
     def run(qp, warm):
+        if not _native_qp.usable(qp) or qp.g.shape[0] > COLD_MAX_N:
+            return rounds_path(qp, warm)
+        if cold:
+            return lax.platform_dependent(qp, warm, cpu=kernel_then_ipm, default=rounds_path)
+        # Warm: the warm start's own round first (most stop there); then, on a CPU, the kernel.
         d, s, first, chk = _active_set_iter.first_round(qp, warm[1], warm[2], tol)
-
-        def later():
-            ws, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
-            return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
-
+        tail = lambda qp, warm: rounds_then_ipm(qp, warm, d, s, first, chk)  # noqa: E731
+        later = lambda: lax.platform_dependent(  # noqa: E731
+            qp, warm, cpu=kernel_then_ipm, default=tail
+        )
         return lax.cond(first.ok, lambda: fast(first), later)
 
     @run.def_vmap

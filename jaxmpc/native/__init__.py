@@ -1,0 +1,20 @@
+"""Native CPU kernels behind `jaxmpc.ocp.condense` and `jaxmpc.solve_qp` (XLA FFI custom calls).
+
+On a CPU, XLA runs a small dense problem as a chain of kernels of a few microseconds each; the
+condensing and a QP solve are hundreds of them. Two C++ kernels (``src/``, built at install
+time by ``setup.py``) do the same work in one call each:
+
+* ``condense``: the condensed QP of an LQ OCP, from the same recursions as the JAX version
+  (`jaxmpc.ocp.condense` uses it on the CPU; tangents come from the JAX version);
+* ``dual_active_set``: a Goldfarb-Idnani dual active-set solve of a strictly convex QP
+  (`jaxmpc.solve_qp` uses it on the CPU, unbatched, and accepts its answer only after the
+  same exact KKT check as its active-set rounds).
+
+Both are used only through `jax.lax.platform_dependent` (other platforms lower the JAX version)
+and only where the library was built (`available()`); float32 and float64 each have their own
+kernel. Set ``JAXMPC_NATIVE=0`` to turn them off (the pure-JAX path, e.g. to compare).
+"""
+
+from ._library import available, target
+
+__all__ = ["available", "target"]
