@@ -22,7 +22,10 @@ Compile time (ahead-of-time `lower().compile()`) is reported apart from run time
 are medians with min/max over repeats, after `block_until_ready`. Every case is printed as one
 JSON row; results go to `benchmarks/results/bench-<platform>[-f32][-quick].{json,md,png}`.
 The process runs on one CPU core unless `--cores` says otherwise (`pin_to_cores`), so jaxmpc
-and its single-threaded peers solve under the same conditions.
+and its single-threaded peers solve under the same conditions; on one core JAX dispatches
+synchronously (`SYNC_DISPATCH`). OCP 2's terminal weight is an input, as in the controllers
+(their `TerminalMemo` solves its Riccati equation only when the reference at the horizon's end
+changes); a second row times OCP 2 with the Riccati solve inside.
 """
 
 from __future__ import annotations
@@ -68,6 +71,12 @@ else:
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # benchmark script only: the peers are float64
+# On one core, XLA's asynchronous CPU dispatch only adds a thread hand-off to every call (the
+# caller and the executing thread share the core): 137-144 us against 148-168 us for one OCP 2
+# in a measured A/B. One-core runs execute in the calling thread, as a real-time loop would.
+SYNC_DISPATCH = __name__ == "__main__" and len(CORES) == 1
+if SYNC_DISPATCH:
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 import bench_instances as bi  # noqa: E402
 import bench_peers as bp  # noqa: E402
@@ -594,6 +603,7 @@ def main(argv=None):
             "horizons": list(horizons),
             "cores": args.cores,
             "cpu_affinity": CORES,
+            "sync_dispatch": SYNC_DISPATCH,
         },
         "notes": notes,
         "correctness": corr.rows + [r for r in ocp1_rows if r["stage"] == "correctness"],

@@ -7,9 +7,10 @@ update of a 90 x 90 array, a batched product of 30 5 x 5 matrices, a 90 x 90 mat
 a 90 x 90 Cholesky factorization, and counts the operations XLA schedules in the compiled OCP 2
 of `bench.py` (the same jitted function: linearize + condense + solve, N = 30). The count is
 static: every instruction of the entry computation and of the bodies of its loops and branches,
-except parameters, constants, tuples and bitcasts (free at run time); a branch not taken costs
-nothing, so it bounds the kernels of one call from above. Results go to
-`benchmarks/results/xla_floor.{json,md}`.
+except parameters, constants, tuples and bitcasts, so it bounds the kernels of one call from
+above. A branch not taken runs no kernel but is not free: the native QP kernel is timed alone
+and behind a `lax.cond` whose untaken branch is the interior point method (`untaken_branch_us`).
+Results go to `benchmarks/results/xla_floor.{json,md}`.
 """
 
 from __future__ import annotations
@@ -66,16 +67,19 @@ def main(argv=None):
         "matmul 90x90": median_us(lambda x: x @ x, A),
         "cholesky 90x90": median_us(lambda x: jnp.linalg.cholesky(x @ x.T + 90 * jnp.eye(90)), A),
     }
-    problem = bi.make_problem(30, 30, bound_samples=2_000)
+    problem = bi.make_problem(300, 30, bound_samples=2_000)
     spec, params = problem.setup.spec, problem.setup.params
-    inst, _ = bi.record_ocp2_instances(problem, 1)
+    inst, _ = bi.record_ocp2_instances(problem, 100)
     hlo = bi.ocp2_function(spec).lower(params, *inst.args(0)).compile().as_text()
+    native_times, native_summary = native_kernels(spec, params, inst)
+    rows.update(native_times)
     result = {
         "machine": machine_info(),
         "cores": args.cores,
         "cpu_affinity": cores,
         "median_us": rows,
         "ocp2_scheduled_ops": scheduled_ops(hlo),
+        "native": native_summary,
     }
     write_report(
         args.out,
@@ -90,8 +94,81 @@ def main(argv=None):
             "",
             f"Operations XLA schedules in one compiled OCP 2 (N = 30, every branch counted): "
             f"{result['ocp2_scheduled_ops']}.",
+            "",
+            f"Native QP kernel on the loop's {len(inst)} OCP-2 QPs, cold: accepted by its own KKT "
+            f"check on {native_summary.get('qp_kernel_accepted', '-')}, largest |z - z_ipm| "
+            f"{native_summary.get('max_abs_dz_vs_ipm', float('nan')):.1e} (the interior point "
+            "method's solution at tol 1e-9).",
         ],
     )
+
+
+def native_kernels(spec, params, inst) -> tuple[dict, dict]:
+    """The native kernels on the bench's instances: `(median us, summary)`. Times: the
+    condensing as XLA operations and as the kernel (one OCP), and `untaken_branch_us`; summary:
+    how many of the QPs the QP kernel's own check accepted (cold) and its largest distance
+    from the interior point method's solution."""
+    from jaxmpc.mpc import build_ocp
+    from jaxmpc.ocp import Prediction, _condense, _condense_native
+    from jaxmpc.solvers import _native_qp
+    from jaxmpc.solvers.qp import QP, _solve_ipm
+
+    if not _native_qp.native.available():
+        return {}, {"native": "not built"}
+    rows = spec.state_rows
+    ocp, _ = build_ocp(
+        spec, params, *inst.args(0)[:1], Prediction(*inst.args(0)[1:3]), *inst.args(0)[3:]
+    )
+    times = {
+        "condense, XLA operations (N = 30)": median_us(lambda o: _condense(o, rows), ocp),
+        "condense, native kernel (N = 30)": median_us(lambda o: _condense_native(o, rows), ocp),
+    }
+    qps = bi.export_qps(spec, params, inst)
+    times.update(untaken_branch_us(qps))
+    kernel = jax.jit(lambda q: _native_qp.solve(q, 1e-9))
+    ipm = jax.jit(lambda q: _solve_ipm(q, None, 50, 1e-9).z)
+    accepted, dz = 0, 0.0
+    for d in qps:
+        q = QP(*(jnp.asarray(d[k]) for k in bi.QP_KEYS))
+        ws = kernel(q)
+        accepted += bool(ws.ok)
+        dz = max(dz, float(jnp.max(jnp.abs(ws.z - ipm(q)))))
+    return times, {"qp_kernel_accepted": f"{accepted}/{len(qps)}", "max_abs_dz_vs_ipm": dz}
+
+
+def untaken_branch_us(qps: list[dict]) -> dict:
+    """The native QP kernel on the QP of `qps` (the bench's) with the fewest active sides, alone
+    and behind a `lax.cond` whose other branch (never taken: the kernel's answer is accepted) is
+    the interior point method, as in `solve_qp`: that code costs every call though it never
+    runs."""
+    from jax import lax
+
+    from jaxmpc.solvers import _native_qp
+    from jaxmpc.solvers.qp import QP, _solve_ipm
+
+    if not _native_qp.native.available():
+        return {}
+
+    def active(qp):
+        ws = jax.jit(_native_qp.solve, static_argnums=1)(qp, 1e-9)
+        return int(jnp.sum(ws.act_lo) + jnp.sum(ws.act_hi))
+
+    as_qp = [QP(*(jnp.asarray(d[k]) for k in bi.QP_KEYS)) for d in qps]
+    sides, qp = min(((active(q), q) for q in as_qp), key=lambda c: c[0])
+
+    def kernel(qp):
+        return _native_qp.solve(qp, 1e-9).z
+
+    def behind_cond(qp):
+        ws = _native_qp.solve(qp, 1e-9)
+        return lax.cond(ws.ok, lambda: ws.z, lambda: _solve_ipm(qp, None, 50, 1e-9).z)
+
+    return {
+        f"native QP kernel (an OCP-2 QP, {sides} active sides)": median_us(kernel, qp),
+        "the same behind a cond (other branch: interior point, not taken)": median_us(
+            behind_cond, qp
+        ),
+    }
 
 
 def write_report(out_dir, name, result, title, note, table) -> None:

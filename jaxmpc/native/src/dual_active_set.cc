@@ -70,6 +70,20 @@ struct Solver {
     return s;
   }
 
+  // Row i of A times v, and (first pass) its norm into `norm[i]`, in one read of the row.
+  T row_dot_and_norm(int64_t i, const T* v) {
+    if (i >= m) {
+      norm[i] = 1;
+      return v[i - m];
+    }
+    const T* c = C + i * n;
+    T s = 0, ss = 0;
+#pragma omp simd reduction(+ : s, ss)
+    for (int64_t k = 0; k < n; ++k) s += c[k] * v[k], ss += c[k] * c[k];
+    norm[i] = ss > 0 ? std::sqrt(ss) : T(1);
+    return s;
+  }
+
   // Factor H = L L' (L column-major, left-looking, four earlier columns per pass: the column
   // being computed stays in L1) and set z = -H^-1 g. False where H is not positive definite.
   // J = L^-T is formed only when a first side is added (`form_J`): an unconstrained optimum
@@ -120,12 +134,6 @@ struct Solver {
       z[k] = s / lk[k];
     }
     J_formed = false;
-    for (int64_t i = 0; i < p; ++i) {
-      T s = 0;
-      if (i < m)
-        for (int64_t k = 0; k < n; ++k) s += C[i * n + k] * C[i * n + k];
-      norm[i] = i < m ? std::sqrt(s) : T(1);
-    }
     return true;
   }
 
@@ -314,7 +322,7 @@ struct Solver {
       int64_t pick = -1;
       T pick_slack = 0;
       for (int64_t i = 0; i < p; ++i) {
-        const T v = row_dot(i, z.data());
+        const T v = it == 0 ? row_dot_and_norm(i, z.data()) : row_dot(i, z.data());
         Az[i] = v;
         const T av = std::fabs(v);
         Az_max = av > Az_max ? av : Az_max;
@@ -335,7 +343,9 @@ struct Solver {
   // jaxmpc.solvers._active_set.check, the same formulas: whether (z, y) with the active
   // sides (act_lo, act_hi) is optimal to `tol` in the given units; the primal and dual
   // residuals. `y` holds jaxmpc's multipliers of all p rows (as `outputs` writes them).
-  bool check(T tol, const T* y, const T* act_lo, const T* act_hi, T* p_res, T* d_res) const {
+  // `Az_fresh`: `Az` holds A z of the final z (the last pass before kSolved).
+  bool check(T tol, bool Az_fresh, const T* y, const T* act_lo, const T* act_hi, T* p_res,
+             T* d_res) const {
     const T inf = std::numeric_limits<T>::infinity();
     T b_norm = 0, g_norm = 0;
     for (int64_t i = 0; i < p; ++i) {
@@ -373,7 +383,7 @@ struct Solver {
     }
     T viol = -inf, wrong = 0, gap = 0, Az_max = 0, y_max = 0;
     for (int64_t i = 0; i < p; ++i) {
-      const T v = row_dot(i, z.data());
+      const T v = Az_fresh ? Az[i] : row_dot(i, z.data());
       viol = std::fmax(viol, std::fmax(lo[i] - v, v - hi[i]));
       const bool up = act_hi[i] > 0, dn = act_lo[i] > 0, eq = lo[i] == hi[i];
       if (!eq) wrong = std::fmax(wrong, up ? -y[i] : (dn ? y[i] : T(0)));
@@ -436,7 +446,8 @@ ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffe
     T* hi_b = act_hi->typed_data() + b * p;
     T* res = residuals->typed_data() + b * 3;
     s.outputs(z->typed_data() + b * n, yb, lo_b, hi_b);
-    res[0] = s.check(static_cast<T>(tol), yb, lo_b, hi_b, &res[1], &res[2]) ? T(1) : T(0);
+    const bool ok = s.check(static_cast<T>(tol), st == kSolved, yb, lo_b, hi_b, &res[1], &res[2]);
+    res[0] = ok ? T(1) : T(0);
     status->typed_data()[b] = st;
     iterations->typed_data()[b] = static_cast<int32_t>(its);
   }
