@@ -90,6 +90,7 @@ nav:
       - Hard QP instances: benchmarks/qp_hard.md
       - XLA per-kernel floor: benchmarks/xla_floor.md
       - Two forms on the CPU: benchmarks/cpu_forms.md
+      - Two forms on a GPU: benchmarks/gpu_forms.md
       - CPU benchmark: benchmarks/bench-cpu-quick.md
       - GPU benchmark (float32): benchmarks/bench-gpu-f32-quick.md
       - Batched OCP 2: benchmarks/gpu_qp-cpu.md

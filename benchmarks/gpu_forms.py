@@ -12,6 +12,7 @@ other. Results go to `benchmarks/results/gpu_forms-<platform>.{json,md}`.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -28,6 +29,18 @@ from _timing import in_loop_us  # noqa: E402
 from jaxmpc import _linalg  # noqa: E402
 
 FORMS = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
+# DEFAULT: the platform's default for float32 products (TF32 on recent NVIDIA GPUs); HIGHEST:
+# full float32, what `_linalg` uses.
+PRECISIONS = (jax.lax.Precision.DEFAULT, jax.lax.Precision.HIGHEST)
+
+
+def float64_reference(A: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """`x_k = A_k x_{k-1} + Y_k` (`x_{-1} = 0`) in float64 NumPy, any leading batch axes."""
+    x, out = np.zeros_like(Y[..., 0, :, :]), np.empty_like(Y)
+    for k in range(Y.shape[-3]):
+        x = A[..., k, :, :] @ x + Y[..., k, :, :]
+        out[..., k, :, :] = x
+    return out
 
 
 def main(argv=None):
@@ -44,18 +57,18 @@ def main(argv=None):
             shape = () if batch is None else (batch,)
             A = jnp.asarray(np.eye(5) + 0.05 * rng.standard_normal((*shape, 30, 5, 5)), dtype)
             Y = jnp.asarray(rng.standard_normal((*shape, 30, 5, 91)), dtype)
-            out = {}
+            reference = float64_reference(np.asarray(A, np.float64), np.asarray(Y, np.float64))
             for name, solve in FORMS.items():
-                f = solve if batch is None else jax.vmap(solve)
-                out[name] = f(A, Y)
-                calls = 100 if batch is None else 10
-                us = in_loop_us(lambda y, a, f=f: f(a, y), Y, A, calls=calls, repeats=5)
-                rows.append(
-                    {"dtype": jnp.dtype(dtype).name, "batch": batch or 1, "form": name, "us": us}
-                )
-            diff = float(jnp.max(jnp.abs(out["scan"] - out["doubling"])))
-            for r in rows[-2:]:
-                r["max_abs_diff_scan_doubling"] = diff
+                for precision in PRECISIONS:
+                    f = functools.partial(solve, precision=precision)
+                    f = f if batch is None else jax.vmap(f)
+                    err = float(np.max(np.abs(np.asarray(f(A, Y), np.float64) - reference)))
+                    calls = 100 if batch is None else 10
+                    us = in_loop_us(lambda y, a, f=f: f(a, y), Y, A, calls=calls, repeats=5)
+                    rows.append(
+                        {"dtype": jnp.dtype(dtype).name, "batch": batch or 1, "form": name,
+                         "precision": precision.name, "us": us, "max_abs_err": err}
+                    )  # fmt: skip
     result = {"device": str(device), "device_kind": device.device_kind, "jax": jax.__version__,
               "host": platform.node(), "rows": rows}  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
@@ -67,10 +80,13 @@ def main(argv=None):
         "",
         f"jax {jax.__version__}; one call inside a compiled loop of 100.",
         "",
-        "| dtype | batch | form | median us per call | max abs diff scan vs doubling |",
-        "|---|---|---|---|---|",
-        *(f"| {r['dtype']} | {r['batch']} | {r['form']} | {r['us']:.1f} | "
-          f"{r['max_abs_diff_scan_doubling']:.2g} |" for r in rows),
+        "Error: the largest absolute difference from a float64 NumPy recursion of the same data",
+        "(values of order 10-100).",
+        "",
+        "| dtype | batch | form | matmul precision | median us per call | max abs error |",
+        "|---|---|---|---|---|---|",
+        *(f"| {r['dtype']} | {r['batch']} | {r['form']} | {r['precision']} | {r['us']:.1f} | "
+          f"{r['max_abs_err']:.2g} |" for r in rows),
     ]  # fmt: skip
     with open(stem + ".md", "w") as f:
         f.write("\n".join(md) + "\n")

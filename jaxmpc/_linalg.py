@@ -34,20 +34,29 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     (one small product per stage), elsewhere log-depth doubling (`_doubling_solve`: fewer,
     larger kernels). On the 2-core CPU (`benchmarks/cpu_forms.py`) the scan took 25 us
     against 56 us for the doubling (N = 30, n = 5, c = 91, in a compiled loop) and the
-    smooth-MPC loop 76 ms against 87 ms; `benchmarks/gpu_forms.py` times both elsewhere."""
+    smooth-MPC loop 76 ms against 87 ms. On an NVIDIA H100 (`benchmarks/gpu_forms.py`,
+    `benchmarks/results/gpu_forms-gpu.md`) one problem took 19-22 us by doubling against
+    231-235 us by the scan, but a `vmap` batch of 1,024 535-699 us by the scan against
+    898-1,243 us by doubling: the rule suits single solves; under `vmap` it does not see the
+    batch size, so large GPU batches run the slower form (left as found)."""
     return jax.lax.platform_dependent(A, Y, cpu=_scan_solve, default=_doubling_solve)
 
 
-def _scan_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
+# float32 products at full precision: on a GPU the default would be TF32 (10-bit mantissa),
+# which moved this solve's float32 result by ~1e-2 on an H100 (`benchmarks/gpu_forms.py`).
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
+def _scan_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
     def stage(x, inputs):
         A_k, Y_k = inputs
-        x = A_k @ x + Y_k
+        x = jnp.matmul(A_k, x, precision=precision) + Y_k
         return x, x
 
     return jax.lax.scan(stage, jnp.zeros_like(Y[0]), (A, Y))[1]
 
 
-def _doubling_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
+def _doubling_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
     """`bidiagonal_solve` by doubling: `L` is nilpotent, so
     `(I - L)^{-1} = (I + L)(I + L^2)(I + L^4)...`: `ceil(log2 N)` doublings of two batched
     products each (`L^d` is block-subdiagonal at distance `d`, its blocks the products of `d`
@@ -55,8 +64,11 @@ def _doubling_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     N = A.shape[0]
     M, d = A, 1  # M[k] = A[k] A[k-1] ... A[k-d+1] for k >= d (entries k < d unused)
     while d < N:
-        Y = Y + jnp.pad(jnp.einsum("kij,kjc->kic", M[d:], Y[:-d]), ((d, 0), (0, 0), (0, 0)))
+        step = jnp.einsum("kij,kjc->kic", M[d:], Y[:-d], precision=precision)
+        Y = Y + jnp.pad(step, ((d, 0), (0, 0), (0, 0)))
         if 2 * d < N:
-            M = jnp.concatenate([M[:d], jnp.einsum("kij,kjl->kil", M[d:], M[:-d])])
+            M = jnp.concatenate(
+                [M[:d], jnp.einsum("kij,kjl->kil", M[d:], M[:-d], precision=precision)]
+            )
         d *= 2
     return Y
