@@ -76,10 +76,10 @@ kernels are built (`jaxmpc.native`) and ``n <= COLD_MAX_N``, a dual active-set m
 multipliers nonnegative) takes the place of the rounds after the warm round (cold: at once).
 It ends with the same exact KKT check in C++; only an answer that passes is SOLVED, and
 otherwise the interior point method runs as before. It needs a positive definite ``H`` (the
-condensed OCP's is: ``R > 0``); a semidefinite one fails its Cholesky at once. On the bench's
-100 OCP-2 QPs (``benchmarks/bench.py``) it was accepted on all 100, cold, within 5e-14 of the
-interior point solution. Its iterations are not counted in ``iterations`` (the interior point
-method's), which stays 0 for every active-set answer.
+condensed OCP's is: ``R > 0``); a semidefinite one fails its Cholesky at once. On the smooth
+loop's 100 OCP-2 QPs (``benchmarks/xla_floor.py``) it was accepted on all 100, cold, within
+5e-14 of the interior point solution. Its iterations are not counted in ``iterations`` (the
+interior point method's), which stays 0 for every active-set answer.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
