@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from _refs import in_ci
-from test_qp import KEYS, clarabel_solve, ocp_qps, random_qps, to_qp
+from test_qp import KEYS, clarabel_solve, ocp_qps, random_qps, solve, to_qp
 
 from jaxmpc import native
 from jaxmpc.linearize import AffineModel
@@ -126,7 +126,7 @@ def test_dual_active_set_against_clarabel(gen):
         assert bool(ref.ok)
         np.testing.assert_allclose(ws.primal_residual, ref.primal_residual, atol=1e-14)
         np.testing.assert_allclose(ws.dual_residual, ref.dual_residual, rtol=1e-6, atol=1e-14)
-        sol = solve_qp(to_qp(d, b))
+        sol = solve(to_qp(d, b))  # test_qp's jitted solve_qp (compiled once per shape)
         assert int(sol.status) == QPStatus.SOLVED
         np.testing.assert_allclose(sol.z, ws.z, atol=1e-12)
 
@@ -176,7 +176,7 @@ def test_kernel_failures_fall_back_to_the_interior_point_method():
 def test_kernel_float32():
     d = ocp_qps(3, seed=6)
     for b in range(3):
-        z32 = solve_qp(to_qp(d, b, jnp.float32))
+        z32 = solve(to_qp(d, b, jnp.float32))
         assert z32.z.dtype == jnp.float32 and int(z32.status) == QPStatus.SOLVED
         z_ref = clarabel_solve(*(d[k][b] for k in KEYS))
         assert np.max(np.abs(np.asarray(z32.z, np.float64) - z_ref)) <= 1e-3
