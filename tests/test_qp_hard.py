@@ -257,6 +257,29 @@ def test_hard_float64(cases, solution64):
     assert not np.any(status == QPStatus.NUMERICAL_ERROR)
 
 
+single = jax.jit(solve_qp)
+
+
+def test_hard_float64_unbatched(cases):
+    """One problem at a time: on a CPU the native dual active-set kernel goes first (where
+    ``H`` is definite) and the interior point method only where the kernel's answer fails its
+    check; the same statuses and objectives as batched (where the kernel never runs)."""
+    bad, by_kernel = [], 0
+    for i, (kind, expected, c) in enumerate(cases):
+        sol = single(QP(*(jnp.asarray(c[k]) for k in KEYS)))
+        status = int(sol.status)
+        by_kernel += status == S and int(sol.iterations) == 0
+        if status != expected:
+            bad.append((i, kind, status, int(expected)))
+        elif expected == S:
+            _, _, f_ref = clarabel_reference(*(c[k] for k in KEYS))
+            gap = rel_gap(objective(c, np.asarray(sol.z)), f_ref)
+            if gap > 1e-6:
+                bad.append((i, kind, "objective", gap))
+    assert not bad, bad
+    print(f"solved without interior point iterations: {by_kernel} of {len(cases)}")
+
+
 def test_hard_float32(cases):
     """What holds in float32 (tol floored at 100 eps ~ 1.2e-5): never NUMERICAL_ERROR on this
     finite data, never a wrong definite answer (a status other than the expected one is
