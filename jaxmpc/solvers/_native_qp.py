@@ -2,7 +2,7 @@
 candidate for :func:`jaxmpc.solve_qp`. The kernel ends with the exact KKT check of an
 active-set round (:func:`._active_set.check`: the same formulas, in C++; the two are compared
 in ``tests/test_native.py``), so a wrong or unfinished kernel answer can only cost time (the
-caller falls back to the rounds and the interior point method), never a wrong SOLVED."""
+caller falls back to the interior point method), never a wrong SOLVED."""
 
 from __future__ import annotations
 
