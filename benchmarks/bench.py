@@ -277,8 +277,9 @@ def jaxmpc_sequence(qps, nu, m, horizon):
     """Solve `qps` in order with `solve_qp`, each warm-started from the previous solution
     shifted by `m` stages (z and y_box by `nu` per stage, y by its rows per stage), as the
     controllers do; returns `(zs, times_s, iterations, accepted)` (`accepted`: per warm solve,
-    the active-set round whose candidate passed the check, 0 where all were rejected and the
-    interior point method ran). Compiled once before timing."""
+    the JAX active-set round whose candidate passes the check, 0 where all `WARM_ROUNDS` are
+    rejected: a diagnostic of the rounds; on a CPU with `jaxmpc.native` built, `solve_qp` runs
+    the first round and then the native kernel). Compiled once before timing."""
     from jaxmpc.solvers import _active_set_iter, _scaling
     from jaxmpc.solvers.qp import QP, WARM_ROUNDS, QPSolution, solve_qp
 
