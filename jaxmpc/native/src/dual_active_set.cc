@@ -32,6 +32,32 @@ namespace {
 
 enum Status : int32_t { kSolved = 0, kNotDefinite = 1, kNoStep = 2, kMaxIter = 3, kNonFinite = 4 };
 
+// out[lo:hi] -= sum_{r < R} rows[r n + lo : r n + hi] * factors[r n] (R fixed: unrolled,
+// the running `out` stays in L1 and is written once per R rows).
+template <int R, typename T>
+inline void subtract_block(T* __restrict out, const T* __restrict rows,
+                           const T* __restrict factors, int64_t n, int64_t lo, int64_t hi) {
+  T f[R];
+  for (int r = 0; r < R; ++r) f[r] = factors[r * n];
+  for (int64_t i = lo; i < hi; ++i) {
+    T s = rows[i] * f[0];
+    for (int r = 1; r < R; ++r) s += rows[r * n + i] * f[r];
+    out[i] -= s;
+  }
+}
+
+// out[lo:hi(k_end)] -= sum_{k < count} rows[k n + ...] * factors[k n], four rows k per pass
+// (`hi(k_end)`: the end of the range for the pass whose last row is k_end - 1). The blocked
+// inner step of the Cholesky factorization (columns of L) and of forming L^-1 (rows of M).
+template <typename T, typename End>
+void subtract_rows(T* out, const T* rows, const T* factors, int64_t n, int64_t count,
+                   int64_t lo, End hi) {
+  int64_t k = 0;
+  for (; k + 4 <= count; k += 4)
+    subtract_block<4>(out, rows + k * n, factors + k * n, n, lo, hi(k + 4));
+  for (; k < count; ++k) subtract_block<1>(out, rows + k * n, factors + k * n, n, lo, hi(k + 1));
+}
+
 template <typename T>
 struct Solver {
   int64_t n = 0, m = 0, p = 0;
@@ -97,21 +123,8 @@ struct Solver {
     }
     const T pivot_min = std::numeric_limits<T>::epsilon() * T(n) * diag_max;
     for (int64_t j = 0; j < n; ++j) {
-      T* __restrict lj = &L[j * n];
-      int64_t k = 0;
-      for (; k + 4 <= j; k += 4) {
-        const T* __restrict a = &L[k * n];
-        const T* __restrict b = a + n;
-        const T* __restrict c = b + n;
-        const T* __restrict e = c + n;
-        const T fa = a[j], fb = b[j], fc = c[j], fe = e[j];
-        for (int64_t i = j; i < n; ++i) lj[i] -= a[i] * fa + b[i] * fb + c[i] * fc + e[i] * fe;
-      }
-      for (; k < j; ++k) {
-        const T* __restrict a = &L[k * n];
-        const T fa = a[j];
-        for (int64_t i = j; i < n; ++i) lj[i] -= a[i] * fa;
-      }
+      T* lj = &L[j * n];  // column j -= sum_k<j L[j,k] column k, on rows j..n-1
+      subtract_rows(lj, L.data(), L.data() + j, n, j, j, [&](int64_t) { return n; });
       if (!(lj[j] > pivot_min)) return false;
       const T ljj = std::sqrt(lj[j]), inv = T(1) / ljj;
       lj[j] = ljj;
@@ -138,28 +151,14 @@ struct Solver {
   }
 
   // J = L^-T, column-major: its memory is M = L^-1 row-major, built row by row
-  // (row i of M = -(sum_k<i L[i,k] row k of M) / L[i,i], four rows k per pass).
+  // (row i of M = -(sum_k<i L[i,k] row k of M) / L[i,i]; row k is zero beyond column k).
   void form_J() {
     std::fill(J.begin(), J.end(), T(0));
     for (int64_t i = 0; i < n; ++i) {
-      T* __restrict mi = &J[i * n];
-      int64_t k = 0;
-      for (; k + 4 <= i; k += 4) {
-        const T* __restrict a = &J[k * n];
-        const T* __restrict b = a + n;
-        const T* __restrict c = b + n;
-        const T* __restrict e = c + n;
-        const T fa = L[k * n + i], fb = L[(k + 1) * n + i], fc = L[(k + 2) * n + i],
-                fe = L[(k + 3) * n + i];
-        for (int64_t t = 0; t <= k + 3; ++t) mi[t] += a[t] * fa + b[t] * fb + c[t] * fc + e[t] * fe;
-      }
-      for (; k < i; ++k) {
-        const T* __restrict a = &J[k * n];
-        const T fa = L[k * n + i];
-        for (int64_t t = 0; t <= k; ++t) mi[t] += a[t] * fa;
-      }
+      T* mi = &J[i * n];
+      subtract_rows(mi, J.data(), L.data() + i, n, i, 0, [](int64_t end) { return end; });
       const T inv = T(1) / L[i * n + i];
-      for (int64_t t = 0; t < i; ++t) mi[t] *= -inv;
+      for (int64_t t = 0; t < i; ++t) mi[t] *= inv;
       mi[i] = inv;
     }
     J_formed = true;
