@@ -105,9 +105,9 @@ def main(argv=None):
 
 def native_kernels(spec, params, inst) -> tuple[dict, dict]:
     """The native kernels on the bench's instances: `(median us, summary)`. Times: the
-    condensing as XLA operations and as the kernel (one OCP), and `untaken_branch_us`; summary:
-    how many of the QPs the QP kernel's own check accepted (cold) and its largest distance
-    from the interior point method's solution."""
+    condensing as XLA operations and as the kernel (one OCP), and `untaken_branch_us` on the
+    QP with the fewest active sides; summary: how many of the QPs the QP kernel's own check
+    accepted (cold) and its largest distance from the interior point method's solution."""
     from jaxmpc.mpc import build_ocp
     from jaxmpc.ocp import Prediction, _condense, _condense_native
     from jaxmpc.solvers import _native_qp
@@ -116,45 +116,36 @@ def native_kernels(spec, params, inst) -> tuple[dict, dict]:
     if not _native_qp.native.available():
         return {}, {"native": "not built"}
     rows = spec.state_rows
-    ocp, _ = build_ocp(
-        spec, params, *inst.args(0)[:1], Prediction(*inst.args(0)[1:3]), *inst.args(0)[3:]
-    )
+    x0, xs, us, t, x_tight, u_tight = inst.args(0)
+    ocp, _ = build_ocp(spec, params, x0, Prediction(xs, us), t, x_tight, u_tight)
     times = {
         "condense, XLA operations (N = 30)": median_us(lambda o: _condense(o, rows), ocp),
         "condense, native kernel (N = 30)": median_us(lambda o: _condense_native(o, rows), ocp),
     }
-    qps = bi.export_qps(spec, params, inst)
-    times.update(untaken_branch_us(qps))
     kernel = jax.jit(lambda q: _native_qp.solve(q, 1e-9))
     ipm = jax.jit(lambda q: _solve_ipm(q, None, 50, 1e-9).z)
-    accepted, dz = 0, 0.0
-    for d in qps:
+    accepted, dz, fewest = 0, 0.0, None
+    for d in bi.export_qps(spec, params, inst):
         q = QP(*(jnp.asarray(d[k]) for k in bi.QP_KEYS))
         ws = kernel(q)
         accepted += bool(ws.ok)
         dz = max(dz, float(jnp.max(jnp.abs(ws.z - ipm(q)))))
-    return times, {"qp_kernel_accepted": f"{accepted}/{len(qps)}", "max_abs_dz_vs_ipm": dz}
+        sides = int(jnp.sum(ws.act_lo) + jnp.sum(ws.act_hi))
+        if fewest is None or sides < fewest[0]:
+            fewest = (sides, q)
+    times.update(untaken_branch_us(*fewest))
+    return times, {"qp_kernel_accepted": f"{accepted}/{len(inst)}", "max_abs_dz_vs_ipm": dz}
 
 
-def untaken_branch_us(qps: list[dict]) -> dict:
-    """The native QP kernel on the QP of `qps` (the bench's) with the fewest active sides, alone
-    and behind a `lax.cond` whose other branch (never taken: the kernel's answer is accepted) is
-    the interior point method, as in `solve_qp`: that code costs every call though it never
+def untaken_branch_us(sides: int, qp) -> dict:
+    """The native QP kernel on `qp` (a `QP` with `sides` active sides at its solution), alone
+    and behind a `lax.cond` whose other branch (never taken: the kernel's answer is accepted)
+    is the interior point method, as in `solve_qp`: that code costs every call though it never
     runs."""
     from jax import lax
 
     from jaxmpc.solvers import _native_qp
-    from jaxmpc.solvers.qp import QP, _solve_ipm
-
-    if not _native_qp.native.available():
-        return {}
-
-    def active(qp):
-        ws = jax.jit(_native_qp.solve, static_argnums=1)(qp, 1e-9)
-        return int(jnp.sum(ws.act_lo) + jnp.sum(ws.act_hi))
-
-    as_qp = [QP(*(jnp.asarray(d[k]) for k in bi.QP_KEYS)) for d in qps]
-    sides, qp = min(((active(q), q) for q in as_qp), key=lambda c: c[0])
+    from jaxmpc.solvers.qp import _solve_ipm
 
     def kernel(qp):
         return _native_qp.solve(qp, 1e-9).z
