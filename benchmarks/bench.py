@@ -91,6 +91,7 @@ from bench_scaling import (  # noqa: E402
     measure,
     stats,
     stats_of,
+    time_calls,
 )
 
 from jaxmpc.experiments import paper as experiments  # noqa: E402
@@ -112,6 +113,7 @@ class Correctness(NamedTuple):
     qps: list
     reference: list
     ocp2: object
+    ocp2_compiled: object  # `ocp2` compiled without a terminal weight (it solves it inside)
     ocp2_compile_s: float
     trajectory: object
 
@@ -189,7 +191,7 @@ def correctness_stage(horizon=30, instances=None, problem=None, bound_samples=20
                     }
                 )
             )
-    return Correctness(rows, notes, problem, inst, qps, reference, ocp2, compile_s, traj)
+    return Correctness(rows, notes, problem, inst, qps, reference, ocp2, compiled, compile_s, traj)
 
 
 def ocp1_stage(problem, traj, count: int, repeats: int, casadi_cls):
@@ -336,15 +338,18 @@ def ocp2_stage(corr: Correctness, repeats: int, single_qps: int, qp_bench):
     terminals = bi.terminal_weights(spec, params, inst)
     args = [(params, *inst.args(k), terminals[k]) for k in range(len(inst))]
     t = measure(corr.ocp2, args, repeats)
-    t_dare = measure(corr.ocp2, [(params, *inst.args(k)) for k in range(len(inst))], repeats)
-    for solver, scope, timing, compile_s in (
-        ("jaxmpc", "linearize+condense+solve (terminal weight given)", t, t["compile_s"]),
-        ("jaxmpc+terminal", "terminal Riccati+linearize+condense+solve", t_dare, None),
+    args_dare = [(params, *inst.args(k)) for k in range(len(inst))]
+    t_dare = {
+        **time_calls(corr.ocp2_compiled, args_dare, repeats),
+        "compile_s": corr.ocp2_compile_s,
+    }
+    for solver, scope, timing in (
+        ("jaxmpc", "linearize+condense+solve (terminal weight given)", t),
+        ("jaxmpc+terminal", "terminal Riccati+linearize+condense+solve", t_dare),
     ):
         row = {"stage": "ocp2_single", "case": case, "solver": solver, "scope": scope}
-        if compile_s is not None:
-            row["compile_s"] = compile_s
-        rows.append(emit({**row, **stats_of(timing), "agree": agree.get("jaxmpc")}))
+        timed = {"compile_s": timing["compile_s"], **stats_of(timing)}
+        rows.append(emit({**row, **timed, "agree": agree.get("jaxmpc")}))
     if qp_bench is not None:
         from jaxmpc.solvers.qp import QP
 

@@ -35,11 +35,14 @@ def compile_timed(fn, args):
 
 
 def measure(fn, args_list, repeats: int) -> dict:
-    """Compile `fn` (a `jax.jit`) ahead of time on `args_list[0]`, run it once, then time every
-    argument tuple `repeats` times (each call blocked on)."""
-    start = time.perf_counter()
-    compiled = fn.lower(*args_list[0]).compile()
-    compile_s = time.perf_counter() - start
+    """Compile `fn` (a `jax.jit`) ahead of time on `args_list[0]`, then `time_calls`."""
+    compiled, compile_s = compile_timed(fn, args_list[0])
+    return {"compile_s": compile_s, **time_calls(compiled, args_list, repeats)}
+
+
+def time_calls(compiled, args_list, repeats: int) -> dict:
+    """Run `compiled` once on `args_list[0]`, then time every argument tuple `repeats` times
+    (each call blocked on): `first_run_s`, the `stats`, `out` (the first run's) and `fn`."""
     start = time.perf_counter()
     out = jax.block_until_ready(compiled(*args_list[0]))
     first = time.perf_counter() - start
@@ -49,7 +52,7 @@ def measure(fn, args_list, repeats: int) -> dict:
             start = time.perf_counter()
             jax.block_until_ready(compiled(*args))
             ts.append(time.perf_counter() - start)
-    return {"compile_s": compile_s, "first_run_s": first, **stats(ts), "out": out, "fn": compiled}
+    return {"first_run_s": first, **stats(ts), "out": out, "fn": compiled}
 
 
 def stats_of(m: dict) -> dict:
