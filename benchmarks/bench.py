@@ -279,11 +279,11 @@ def jaxmpc_sequence(qps, nu, m, horizon):
     """Solve `qps` in order with `solve_qp`, each warm-started from the previous solution
     shifted by `m` stages (z and y_box by `nu` per stage, y by its rows per stage), as the
     controllers do; returns `(zs, times_s, iterations, accepted)` (`accepted`: per warm solve,
-    the JAX active-set round whose candidate passes the check, 0 where all `WARM_ROUNDS` are
-    rejected: a diagnostic of the rounds; on a CPU with `jaxmpc.native` built, `solve_qp` runs
-    the first round and then the native kernel). Compiled once before timing."""
-    from jaxmpc.solvers import _active_set_iter, _scaling
-    from jaxmpc.solvers.qp import QP, WARM_ROUNDS, QPSolution, solve_qp
+    the JAX active-set round whose candidate passes the check, 0 where all
+    `ActiveSetOptions.warm_rounds` are rejected: a diagnostic of the rounds; on a CPU with
+    `jaxmpc.native` built, `solve_qp` runs the first round and then the native kernel).
+    Compiled once before timing."""
+    from jaxmpc.solvers import QP, QPSolution, QPStatus, solve_qp
 
     cold = jax.jit(solve_qp)
     warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
@@ -292,9 +292,8 @@ def jaxmpc_sequence(qps, nu, m, horizon):
     rows = as_qp[0].C.shape[0] // horizon
 
     def rounds_run(q, w):  # active-set rounds until accepted (0: rejected, IPM)
-        q = _scaling.drop_huge_bounds(q)
-        ws, k = _active_set_iter.solve_rounds(q, w.y, w.y_box, 1e-9, WARM_ROUNDS)
-        return jnp.where(ws.ok, k, 0)
+        ws = solve_qp(q, warm_start=w, method="active_set")
+        return jnp.where(ws.status == QPStatus.SOLVED, ws.iterations, 0)
 
     step_ok = jax.jit(rounds_run)
     zs, times, iters, prev, accepted = [], [], [], None, []

@@ -113,14 +113,14 @@ def batch_sizes(batch_max: int, quick: bool):
 
 
 def batch_stage(
-    problem, batch_max: int, repeats: int, dtype, quick: bool, budget_s: float, qp_method="ipm"
+    problem, batch_max: int, repeats: int, dtype, quick: bool, budget_s: float, qp_method="auto"
 ):
     """Throughput of the vmapped OCP 2 against batch size (random feasible states); with
     float32, accuracy against float64 on up to 256 of them. Sizes whose estimated run would
     exceed `budget_s` per call are skipped (reported). `qp_method`: `MPCSpec.qp_method`
     ("admm": 400 iterations; `benchmarks/gpu_qp.py` has the full comparison)."""
     spec, params64 = problem.setup.spec, problem.setup.params
-    if qp_method != "ipm":
+    if qp_method != "auto":
         spec = spec._replace(qp_method=qp_method, qp_iterations=400)
     params = bi.cast_params(params64, dtype)
     f = bi.batch_function(spec)
@@ -144,9 +144,9 @@ def batch_stage(
         row = {
             "stage": "batch",
             "case": f"ocp2_batch{B}_N{spec.horizon}_{jnp.dtype(dtype).name}"
-            + ("" if qp_method == "ipm" else f"_{qp_method}"),
+            + ("" if qp_method == "auto" else f"_{qp_method}"),
             "batch": B,
-            "solver": "jaxmpc" if qp_method == "ipm" else f"jaxmpc-{qp_method}",
+            "solver": "jaxmpc" if qp_method == "auto" else f"jaxmpc-{qp_method}",
             "compile_s": t["compile_s"],
             **stats_of(t),
             "solves_per_s": rate,

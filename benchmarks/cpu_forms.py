@@ -2,7 +2,7 @@
 
     python benchmarks/cpu_forms.py [--cores C] [--repeats R] [--out DIR]
 
-1. `(I - L)^{-1} Y` of the condensing (`_linalg.bidiagonal_solve`, N = 30, n = 5, 91 columns)
+1. `(I - L)^{-1} Y` of the condensing (`linalg.bidiagonal_solve`, N = 30, n = 5, 91 columns)
    as a `lax.scan` (the CPU branch) and by log-depth doubling (the other platforms' branch).
 2. The arm's RK4 model with `J(theta) u` as a `(2, 3) @ (3,)` product and as sums of
    elementwise products (`arm.model.vector_field`): a 30-step rollout and its linearization.
@@ -35,7 +35,7 @@ from _timing import in_loop_us  # noqa: E402
 from bench import machine_info, pin_to_cores  # noqa: E402
 from xla_floor import write_report  # noqa: E402
 
-from jaxmpc import _linalg, ocp, tube  # noqa: E402
+from jaxmpc import linalg, ocp, tube  # noqa: E402
 from jaxmpc.arm import model as arm  # noqa: E402
 from jaxmpc.arm import tasks  # noqa: E402
 from jaxmpc.dynamics import rk4  # noqa: E402
@@ -48,7 +48,7 @@ def product_vector_field(x, u, params):
     return jnp.concatenate([arm.position_jacobian(x[2:], params) @ u, u])
 
 
-SOLVES = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
+SOLVES = {"scan": linalg.scan_solve, "doubling": linalg.doubling_solve}
 FIELDS = {"elementwise": arm.vector_field, "product": product_vector_field}
 
 
@@ -69,7 +69,7 @@ def kernel_rows() -> list[dict]:
     rng = np.random.default_rng(0)
     A = jnp.asarray(np.eye(5) + 0.05 * rng.standard_normal((30, 5, 5)))
     Y = jnp.asarray(rng.standard_normal((30, 5, 91)))
-    reference = _linalg.bidiagonal_solve(A, Y)
+    reference = linalg.bidiagonal_solve(A, Y)
     rows = []
     for name, solve in SOLVES.items():
         us = in_loop_us(lambda y, a, f=solve: f(a, y), Y, A)

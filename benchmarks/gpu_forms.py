@@ -1,8 +1,8 @@
-"""`_linalg.bidiagonal_solve`'s two forms on the default device: the platform rule's evidence.
+"""`linalg.bidiagonal_solve`'s two forms on the default device: the platform rule's evidence.
 
     python benchmarks/gpu_forms.py [--out DIR]
 
-Times the scan (`_scan_solve`, the CPU's branch) and the doubling (`_doubling_solve`, every
+Times the scan (`scan_solve`, the CPU's branch) and the doubling (`doubling_solve`, every
 other platform's) of `(I - L)^{-1} Y` (N = 30, n = 5, 91 columns: the condensing's shape), one
 problem and a `vmap` batch (`--batch`, 1024), float32 and float64, inside a compiled `fori_loop`
 (100 calls, 10 for the batch; median of 5), on `jax.devices()[0]`; checks both against each
@@ -26,11 +26,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from _timing import in_loop_us  # noqa: E402
 
-from jaxmpc import _linalg  # noqa: E402
+from jaxmpc import linalg  # noqa: E402
 
-FORMS = {"scan": _linalg._scan_solve, "doubling": _linalg._doubling_solve}
+FORMS = {"scan": linalg.scan_solve, "doubling": linalg.doubling_solve}
 # DEFAULT: the platform's default for float32 products (TF32 on recent NVIDIA GPUs); HIGHEST:
-# full float32, what `_linalg` uses.
+# full float32, what `linalg` uses.
 PRECISIONS = (jax.lax.Precision.DEFAULT, jax.lax.Precision.HIGHEST)
 
 

@@ -25,7 +25,7 @@ def main(argv=None):
     parser.add_argument("--disturbance", default="sphere")
     parser.add_argument("--tasks", nargs="+", default=["reaching", "tracking"])
     parser.add_argument("--tubes", nargs="+", default=["robust", "paper"])
-    parser.add_argument("--qp-method", default="ipm", choices=["ipm", "admm"])
+    parser.add_argument("--qp-method", default="auto", choices=["auto", "ipm", "admm"])
     parser.add_argument("--qp-iterations", type=int, default=None)
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args(argv)

@@ -62,8 +62,7 @@ def pipeline(spec, method, max_iter, options=None):
 
     from jaxmpc.mpc import build_ocp
     from jaxmpc.ocp import condense
-    from jaxmpc.solvers import admm
-    from jaxmpc.solvers.qp import _validate, solve_qp
+    from jaxmpc.solvers import ADMMOptions, solve_qp
 
     def one(params, x0):
         N = spec.horizon
@@ -72,12 +71,9 @@ def pipeline(spec, method, max_iter, options=None):
         zu = jnp.zeros((N, spec.nu), x0.dtype)
         ocp, _ = build_ocp(spec, params, x0, guess, 0, zx, zu)
         qp = condense(ocp, spec.state_rows)
-        if options is None:
-            sol = solve_qp(qp, max_iter=max_iter, tol=spec.qp_tol, method=method)
-        else:
-            qp = _validate(qp, None, max_iter, spec.qp_tol)
-            opts = admm.ADMMOptions(**options)
-            sol = admm.solve_qp_admm(qp, None, max_iter, spec.qp_tol, opts)
+        opts = None if options is None else ADMMOptions(**options)
+        method_ = method if options is None else "admm"
+        sol = solve_qp(qp, max_iter=max_iter, tol=spec.qp_tol, method=method_, options=opts)
         return sol.z, sol.status, sol.iterations
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))

@@ -33,7 +33,7 @@ def parse(argv):
     p.add_argument("--spread", type=float, default=0.2)
     p.add_argument("--sensor-noise", type=float, default=1e-4)
     p.add_argument("--float32", action="store_true")
-    p.add_argument("--qp-method", default="ipm", choices=["ipm", "admm"])
+    p.add_argument("--qp-method", default="auto", choices=["auto", "ipm", "admm"])
     p.add_argument("--qp-iterations", type=int, default=400, help="with --qp-method admm")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)

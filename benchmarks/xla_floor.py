@@ -108,29 +108,29 @@ def native_kernels(spec, params, inst) -> tuple[dict, dict]:
     condensing as XLA operations and as the kernel (one OCP), and `untaken_branch_us` on the
     QP with the fewest active sides; summary: how many of the QPs the QP kernel's own check
     accepted (cold) and its largest distance from the interior point method's solution."""
+    from jaxmpc import native
     from jaxmpc.mpc import build_ocp
-    from jaxmpc.ocp import Prediction, _condense, _condense_native
-    from jaxmpc.solvers import _native_qp
-    from jaxmpc.solvers.qp import QP, _solve_ipm
+    from jaxmpc.ocp import Prediction, condense_kernel, condense_xla
+    from jaxmpc.solvers import QP, QPStatus, solve_qp
 
-    if not _native_qp.native.available():
+    if not native.available():
         return {}, {"native": "not built"}
     rows = spec.state_rows
     x0, xs, us, t, x_tight, u_tight = inst.args(0)
     ocp, _ = build_ocp(spec, params, x0, Prediction(xs, us), t, x_tight, u_tight)
     times = {
-        "condense, XLA operations (N = 30)": median_us(lambda o: _condense(o, rows), ocp),
-        "condense, native kernel (N = 30)": median_us(lambda o: _condense_native(o, rows), ocp),
+        "condense, XLA operations (N = 30)": median_us(lambda o: condense_xla(o, rows), ocp),
+        "condense, native kernel (N = 30)": median_us(lambda o: condense_kernel(o, rows), ocp),
     }
-    kernel = jax.jit(lambda q: _native_qp.solve(q, 1e-9))
-    ipm = jax.jit(lambda q: _solve_ipm(q, None, 50, 1e-9).z)
+    kernel = jax.jit(lambda q: solve_qp(q, method="native"))
+    ipm = jax.jit(lambda q: solve_qp(q, method="ipm").z)
     accepted, dz, fewest = 0, 0.0, None
     for d in bi.export_qps(spec, params, inst):
         q = QP(*(jnp.asarray(d[k]) for k in bi.QP_KEYS))
         ws = kernel(q)
-        accepted += bool(ws.ok)
+        accepted += int(ws.status) == QPStatus.SOLVED
         dz = max(dz, float(jnp.max(jnp.abs(ws.z - ipm(q)))))
-        sides = int(jnp.sum(ws.act_lo) + jnp.sum(ws.act_hi))
+        sides = int(jnp.sum(ws.y != 0) + jnp.sum(ws.y_box != 0))
         if fewest is None or sides < fewest[0]:
             fewest = (sides, q)
     times.update(untaken_branch_us(*fewest))
@@ -144,15 +144,15 @@ def untaken_branch_us(sides: int, qp) -> dict:
     runs."""
     from jax import lax
 
-    from jaxmpc.solvers import _native_qp
-    from jaxmpc.solvers.qp import _solve_ipm
+    from jaxmpc.solvers import QPStatus, solve_qp
 
     def kernel(qp):
-        return _native_qp.solve(qp, 1e-9).z
+        return solve_qp(qp, method="native").z
 
     def behind_cond(qp):
-        ws = _native_qp.solve(qp, 1e-9)
-        return lax.cond(ws.ok, lambda: ws.z, lambda: _solve_ipm(qp, None, 50, 1e-9).z)
+        ws = solve_qp(qp, method="native")
+        ok = ws.status == QPStatus.SOLVED
+        return lax.cond(ok, lambda: ws.z, lambda: solve_qp(qp, method="ipm").z)
 
     return {
         f"native QP kernel (an OCP-2 QP, {sides} active sides)": median_us(kernel, qp),

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 
 from . import _checks as checks
-from ._linalg import spectral_norm
 from .dynamics import DiscreteModel
+from .linalg import spectral_norm
 
 
 class Box(NamedTuple):

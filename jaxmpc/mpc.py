@@ -26,7 +26,7 @@ from .linearize import AffineModel, linearize_trajectory, rollout
 from .ocp import LQOCP, Prediction, check_prediction, condense, cost, zero_solution
 from .solvers.lqr import RiccatiSolution
 from .solvers.qp import QPSolution, solve_qp
-from .solvers.status import StatusCode
+from .solvers.status import CODES, StatusCode
 from .spec import (
     MPCParams,
     MPCSpec,
@@ -38,19 +38,16 @@ from .spec import (
     safe_inputs,
 )
 
-
-class OCPStatus(StatusCode):
-    """QP statuses 0-4 (see `qp.QPStatus`), plus the SQP's own; one vocabulary with
-    remedies (`solvers.status.CODES`; `OCPStatus(s).remedy`)."""
-
-    SOLVED = 0
-    QP_MAX_ITER = 1
-    INFEASIBLE = 2
-    UNBOUNDED = 3
-    NUMERICAL_ERROR = 4
-    SQP_NOT_CONVERGED = 5
-    TERMINAL_FAILED = 6
-    TUBE_UNSETTLED = 7
+OCPStatus = StatusCode(
+    "OCPStatus",
+    [(name, code) for code, (name, _) in sorted(CODES.items())]
+    + [("QP_MAX_ITER", 1), ("INFEASIBLE", 2), ("UNBOUNDED", 3)],
+    module=__name__,
+)
+OCPStatus.__doc__ = """The QP's statuses under their names (`solvers.status.QPStatus`) plus
+the SQP's and the tube's own; one vocabulary with remedies (`solvers.status.CODES`;
+`OCPStatus(s).remedy`). `QP_MAX_ITER`, `INFEASIBLE` and `UNBOUNDED` are the older names of
+1-3 (aliases)."""
 
 
 class OCPSolution(NamedTuple):

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _checks as checks
 from . import native
-from ._linalg import bidiagonal_solve
+from .linalg import bidiagonal_solve
 from .linearize import AffineModel
 from .solvers.qp import QP, QPSolution
 
@@ -84,7 +84,7 @@ def prediction_matrices(model: AffineModel, x0: jax.Array):
 
     With `X = (x_1..x_N)` the dynamics read `(I - L) X = B U + e`, `L` block-subdiagonal
     (`L[k, k-1] = A_k`), `B = blkdiag(B_k)`, `e = (A_0 x0 + c_0, c_1, ..., c_{N-1})`: one
-    `_linalg.bidiagonal_solve` for the columns `[B | e]` (a scan on a CPU, doubling elsewhere)."""
+    `linalg.bidiagonal_solve` for the columns `[B | e]` (a scan on a CPU, doubling elsewhere)."""
     A, B, c = model
     N, nx, nu = B.shape
     e = c.at[0].add(A[0] @ x0)
@@ -106,13 +106,13 @@ def condense(ocp: LQOCP, state_rows: tuple[int, ...] | None = None) -> QP:
     dtype = jnp.result_type(*jax.tree.leaves(ocp))
     ocp = jax.tree.map(lambda x: jnp.asarray(x, dtype), ocp)
     if not native.available(dtype):
-        return _condense(ocp, rows)
+        return condense_xla(ocp, rows)
     return jax.lax.platform_dependent(
-        ocp, cpu=lambda o: _condense_native(o, rows), default=lambda o: _condense(o, rows)
+        ocp, cpu=lambda o: condense_kernel(o, rows), default=lambda o: condense_xla(o, rows)
     )
 
 
-def _condense(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
+def condense_xla(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
     A, B, _ = ocp.model
     N, nx, nu = B.shape
     # Only the symmetric part of a weight enters the cost.
@@ -132,9 +132,9 @@ def _condense(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
-def _condense_native(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
-    """`_condense` as one native CPU kernel (`jaxmpc.native`, ``src/condense.cc``: the same
-    recursions, results equal to rounding); its tangents are `_condense`'s."""
+def condense_kernel(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
+    """`condense_xla` as one native CPU kernel (`jaxmpc.native`, ``src/condense.cc``: the same
+    recursions, results equal to rounding); its tangents are `condense_xla`'s."""
     A, B, c = ocp.model
     N, nx, nu = B.shape
     n, r, dtype = N * nu, len(rows), B.dtype
@@ -160,10 +160,10 @@ def _condense_native(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
     return QP(H, g, C, l, u, ocp.u_lower.reshape(-1), ocp.u_upper.reshape(-1))
 
 
-@_condense_native.defjvp
-def _condense_native_jvp(rows, primals, tangents):
-    _, d_qp = jax.jvp(lambda o: _condense(o, rows), primals, tangents)
-    return _condense_native(primals[0], rows), d_qp
+@condense_kernel.defjvp
+def condense_kernel_jvp(rows, primals, tangents):
+    _, d_qp = jax.jvp(lambda o: condense_xla(o, rows), primals, tangents)
+    return condense_kernel(primals[0], rows), d_qp
 
 
 def _hessian(A, B, W, S, R):

@@ -42,7 +42,7 @@ class MPCSpec(NamedTuple):
     linear_rows: tuple[int, ...] | None = None
     qp_iterations: int = 50
     qp_tol: float = 1e-9
-    qp_method: str = "ipm"
+    qp_method: str = "auto"
     sqp_iterations: int = 30
     sqp_tol: float = 1e-7
 

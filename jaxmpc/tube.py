@@ -42,7 +42,7 @@ import numpy as np
 
 from . import _checks as checks
 from ._jacobi import MAX_SIZE, max_eigenvalue
-from ._linalg import bidiagonal_solve, safe_sqrt, spectral_norm
+from .linalg import bidiagonal_solve, safe_sqrt, spectral_norm
 
 
 class Tube(NamedTuple):
@@ -88,7 +88,7 @@ def transition_stack(Acl: jax.Array) -> jax.Array:
 
     `Phi(k, s + 1) = Acl_{k-1} ... Acl_{s+1}` is block `(k - 1, s)` of `(I - L)^{-1}`,
     `L[j, j-1] = Acl_j` (`Acl_0` only ever multiplies `e_0 = 0`): one
-    `_linalg.bidiagonal_solve` of the block identity (a scan on a CPU, doubling elsewhere)."""
+    `linalg.bidiagonal_solve` of the block identity (a scan on a CPU, doubling elsewhere)."""
     L, n, _ = Acl.shape
     eye = jnp.einsum("ab,kj->kajb", jnp.eye(n, dtype=Acl.dtype), jnp.eye(L, dtype=Acl.dtype))
     inverse = bidiagonal_solve(Acl, eye.reshape(L, n, L * n)).reshape(L, n, L, n)
@@ -138,7 +138,7 @@ def _radius_of(blocks: jax.Array, k, L: int, projection, index=None) -> jax.Arra
 def _block_norms(M: jax.Array) -> jax.Array:
     """`||M||_2` of `M: (P, p, n)` blocks: `sqrt(lambda_max)` of the smaller Gram matrix by
     batched Jacobi (`_jacobi`: one fused loop instead of `P` LAPACK calls) where it is at most
-    `MAX_SIZE` square, else `_linalg.spectral_norm`."""
+    `MAX_SIZE` square, else `linalg.spectral_norm`."""
     p, n = M.shape[-2:]
     if min(p, n) > MAX_SIZE:
         return spectral_norm(M)

@@ -7,17 +7,25 @@ import numpy as np
 import pytest
 from test_qp import KEYS, clarabel_solve, ocp_qps, to_qp
 
-from jaxmpc.solvers import _active_set_iter, _scaling
-from jaxmpc.solvers.qp import COLD_ROUNDS, QP, QPSolution, QPStatus, solve_qp
+from jaxmpc.solvers import QP, ActiveSetOptions, QPSolution, QPStatus, solve_qp
+
+COLD_ROUNDS = ActiveSetOptions().cold_rounds
 
 # One worker runs this module: its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("test_active_set")
 
 cold = jax.jit(solve_qp)
 warm = jax.jit(lambda q, w: solve_qp(q, warm_start=w))
-rounds = jax.jit(
-    lambda q, y, yb: _active_set_iter.solve_rounds(_scaling.drop_huge_bounds(q), y, yb, 1e-9, 6)
-)
+
+
+@jax.jit
+def rounds(q, y, yb):
+    """At most 6 active-set rounds from the active set of ``y, yb`` (``method="active_set"``):
+    ``(solution, rounds run)``."""
+    zero = jnp.zeros((), jnp.int32)
+    w = QPSolution(jnp.zeros_like(q.g), y, yb, zero, zero, zero * 0.0, zero * 0.0)
+    s = solve_qp(q, warm_start=w, method="active_set", options=ActiveSetOptions(warm_rounds=6))
+    return s, s.iterations
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +63,7 @@ def test_warm_rounds_correct_a_wrong_active_set(case):
     add_box[np.flatnonzero(yb == 0)[0]] = 1.0
     for y0, yb0 in ((drop, yb), (add_row, yb), (y, add_box)):
         ws, k = rounds(qp, jnp.asarray(y0), jnp.asarray(yb0))
-        assert bool(ws.ok) and 1 < int(k) <= 6, int(k)
+        assert int(ws.status) == QPStatus.SOLVED and 1 < int(k) <= 6, int(k)
         np.testing.assert_allclose(np.asarray(ws.z), ref, atol=1e-8)
         s = warm(qp, sol._replace(y=jnp.asarray(y0), y_box=jnp.asarray(yb0)))
         assert int(s.status) == QPStatus.SOLVED and int(s.iterations) == 0
@@ -125,5 +133,5 @@ def test_box_sides_alone_are_solved_in_closed_form():
     # Box multipliers: y_box = -(z - c) = c - z on the binding sides.
     np.testing.assert_allclose(np.asarray(sol.y_box), np.asarray(c) - expected, atol=1e-12)
     ws, k = rounds(qp, sol.y, sol.y_box)
-    assert bool(ws.ok) and int(k) == 1
+    assert int(ws.status) == QPStatus.SOLVED and int(k) == 1
     np.testing.assert_allclose(np.asarray(ws.z), expected, atol=1e-12)

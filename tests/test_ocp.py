@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from jaxmpc import _linalg
+from jaxmpc import linalg
 from jaxmpc.linearize import AffineModel
 from jaxmpc.ocp import (
     LQOCP,
@@ -87,12 +87,12 @@ def test_condensed_plan_reproduces_rollout():
         np.testing.assert_array_equal(S[k, :, k + 1 :], 0.0)
 
 
-@pytest.mark.parametrize("branch", ["bidiagonal_solve", "_doubling_solve"])
+@pytest.mark.parametrize("branch", ["bidiagonal_solve", "doubling_solve"])
 @pytest.mark.parametrize("stages", [1, 2, 7, 16, 30])
 def test_bidiagonal_solve_equals_dense_solve(branch, stages):
     # The CPU runs the scan branch of `bidiagonal_solve`; the doubling one (other platforms)
     # is called directly. Reference: numpy's dense solve of (I - L) X = Y.
-    solve = getattr(_linalg, branch)
+    solve = getattr(linalg, branch)
     rng = np.random.default_rng(stages)
     n, c = 4, 6
     A = rng.normal(size=(stages, n, n)) * 0.7

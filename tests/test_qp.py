@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from jaxmpc.solvers.qp import QP, QPSolution, QPStatus, solve_qp
+from jaxmpc.solvers import QP, ActiveSetOptions, QPSolution, QPStatus, solve_qp
 
 # One worker runs this module: its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("test_qp")
@@ -339,13 +339,13 @@ def test_warm_path_rejects_wrong_sign_and_infeasible():
              u=np.ones(1), lb=-np.ones(2), ub=np.ones(2))  # fmt: skip
     qp = to_qp(d)
     ref = np.array([0.5, 0.5])  # the row z0 + z1 <= 1 is active (y = 0.5), the box is not
-    from jaxmpc.solvers._active_set_iter import first_round
-
+    one_round = ActiveSetOptions(warm_rounds=1)
     cases = (([0.5], [0.0, 0.0], True), ([1.0], [1.0, 0.0], False), ([0.0], [0.0, 0.0], False))
     for y, yb, accept in cases:
         y, yb = jnp.asarray(y), jnp.asarray(yb)
-        _, _, step, _ = first_round(qp, y, yb, 1e-9)
-        assert bool(step.ok) == accept
+        w0 = QPSolution(jnp.zeros(2), y, yb, *solve(qp)[3:])
+        step = solve_qp(qp, warm_start=w0, method="active_set", options=one_round)
+        assert (int(step.status) == QPStatus.SOLVED) == accept
         s = warm(qp, QPSolution(jnp.zeros(2), y, yb, *solve(qp)[3:]))
         assert int(s.status) == QPStatus.SOLVED
         np.testing.assert_allclose(np.asarray(s.z), ref, atol=1e-7)

@@ -120,8 +120,6 @@ def test_block_inverse_matches_cholesky():
     rng = np.random.default_rng(2)
     M = rng.normal(size=(40, 40))
     K = jnp.asarray(M @ M.T + 0.5 * np.eye(40))
-    from jaxmpc.solvers import _admm_ops as ops
-
     ref = np.linalg.inv(np.asarray(K))
     for method in ("cholesky", "block"):
-        np.testing.assert_allclose(np.asarray(ops.spd_inverse(K, method)), ref, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(admm.spd_inverse(K, method)), ref, atol=1e-9)

@@ -16,6 +16,7 @@ from ..control import smooth_mpc
 from ..distributed import sample_mesh, shard_batched
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import sample_disturbance, simulate
+from ..solvers.qp import METHODS
 from .metrics import constraint_violation
 
 
@@ -50,15 +51,15 @@ def constraint_monte_carlo(
     delay: int = 3,
     chunk: int = 250,
     devices=None,
-    qp_method: str = "ipm",
+    qp_method: str = "auto",
     qp_iterations: int | None = None,
 ) -> dict:
     """Fraction of smooth-MPC episodes with any joint-angle or input violation.
 
     Inputs are counted before the actuator clip (`info.saturated`), so a violation there is a
-    real one. `qp_method` picks the QP method of every OCP 2 (`MPCSpec.qp_method`: "ipm", or
+    real one. `qp_method` picks the QP method of every OCP 2 (`MPCSpec.qp_method`: "auto", or
     "admm" for large batches on a GPU) and `qp_iterations` its iteration limit (default: the
-    spec's for "ipm", 400 for "admm"). Runs in chunks of `chunk` episodes to bound memory;
+    spec's for the others, 400 for "admm"). Runs in chunks of `chunk` episodes to bound memory;
     `devices` shards each chunk over several devices (`chunk` must then be a multiple of
     their number).
     """
@@ -73,8 +74,8 @@ def constraint_monte_carlo(
             )
     task = make_task(task_name, steps)
     setup = arm_setup(task.reference, eta_1=eta_1)
-    if qp_method not in ("ipm", "admm"):
-        raise ValueError(f"qp_method: expected 'ipm' or 'admm', got {qp_method!r}")
+    if qp_method not in METHODS:
+        raise ValueError(f"qp_method: expected one of {METHODS}, got {qp_method!r}")
     spec = setup.spec._replace(qp_method=qp_method)
     if qp_iterations is not None or qp_method == "admm":
         spec = spec._replace(qp_iterations=400 if qp_iterations is None else int(qp_iterations))

@@ -32,13 +32,11 @@ the start. Only vector triangular solves follow the factorization: on this CPU a
 right-hand side (LAPACK trsm on threaded BLAS) took 8-16 ms under load against ~0.2 ms for the
 whole step. The box multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
 
-The check (``check``; optimality to ``tol`` in the given units, the IPM's relative form):
-every row and box bound satisfied to ``tol (1 + max(|Cz|, |z|, |bounds|))``, the dual residual
-below ``tol (1 + max(|Hz|, |C'y + y_box|, |g|))``, multipliers of the right sign and
-complementarity (``y = 0`` off the active set, ``|(Az - b)_i|`` within the primal limit on
-it), and everything finite. Inactive rows carry ``y = 0`` exactly. A wrong active set, a
-singular reduced Hessian or too few steps for a badly conditioned set fail the check
-(non-finite, infeasible or wrong sign); :mod:`._active_set_iter` then corrects the set.
+The check (``check``): the one acceptance test of every method (:func:`._acceptance.accept`:
+per-row feasibility, per-column stationarity, complementarity, everything finite, ``H``
+convex), in the given units; inactive sides carry ``y = 0`` exactly. A wrong active set, a
+singular reduced Hessian or too few steps for a badly conditioned set fail it (non-finite,
+infeasible or wrong sign); :mod:`._active_set_iter` then corrects the set.
 """
 
 from __future__ import annotations
@@ -50,22 +48,19 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.linalg import cho_solve
 
+from . import _acceptance
+from ._contract import MethodResult
+from .settings import floor_tol, settings
+from .status import QPStatus
+
 Array = jax.Array
-# Augmented Lagrangian weight (relative to max diag H / max diag C_a'C_a) and steps, by dtype
-# (index: is float64): only vector triangular solves after one Cholesky. A matrix right-hand
-# side triangular solve (LAPACK trsm, threaded BLAS) took 8-16 ms on the loaded 2-core CPU.
-# A larger weight contracts faster but its roundoff (eps rho |C_a|^2 |z|) enters the dual
-# residual: at 1e7 accepted optima were up to 7e-8 off in z on the OCP-shaped tests, at 1e5
-# (5 steps) 7e-9, accepting as many.
-_RHO = (1e2, 1e5)
-_ALM_STEPS = (8, 5)
 
 
 class Data(NamedTuple):
     """The problem as the steps read it: ``H: (n, n)`` symmetric, ``g: (n,)``, ``C: (m, n)``,
     ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
-    equality rows; ``b_norm``: the largest finite bound magnitude; ``g_norm = |g|_inf``;
-    ``tol``: static, floored at ``100 eps``."""
+    equality rows; ``convex``: bool, ``H`` shown positive semidefinite; ``qp``: the problem
+    as given (the acceptance test reads it); ``tol``: static, floored."""
 
     H: Array
     g: Array
@@ -73,8 +68,8 @@ class Data(NamedTuple):
     lo: Array
     hi: Array
     eq: Array
-    b_norm: Array
-    g_norm: Array
+    convex: Array
+    qp: tuple
     tol: float
 
 
@@ -87,44 +82,26 @@ class Sides(NamedTuple):
 
 
 class Check(NamedTuple):
-    """``ok``: bool, optimal to ``tol``; ``primal_residual, dual_residual``: as in
-    ``QPSolution``; ``viol: (2, p)`` violation of each lower / upper side (``lo - Az``,
-    ``Az - hi``); ``wrong: (p,)`` the wrong-sign part of each active side's multiplier;
-    ``lim_p, y_slack``: the limits they are held to."""
+    """``ok``: bool, accepted; ``primal_residual, dual_residual``: as in ``QPSolution``;
+    ``excess: (2, p)`` each lower / upper side's violation beyond its limit (positive:
+    violated); ``wrong: (p,)`` the wrong-sign part of each active side's multiplier, held to
+    ``y_slack``."""
 
     ok: Array
     primal_residual: Array
     dual_residual: Array
-    viol: Array
+    excess: Array
     wrong: Array
-    lim_p: Array
     y_slack: Array
 
 
-class WarmStep(NamedTuple):
-    """``z: (n,)``, ``y: (m,)``, ``y_box: (n,)``; ``act_lo, act_hi: (m + n,)`` the active sides
-    (rows of ``[C; I]``; equality rows are both); ``ok``: bool, passed the check;
-    ``primal_residual, dual_residual``: scalars as in ``QPSolution``."""
-
-    z: Array
-    y: Array
-    y_box: Array
-    act_lo: Array
-    act_hi: Array
-    ok: Array
-    primal_residual: Array
-    dual_residual: Array
-
-
 def prepare(qp, tol: float) -> Data:
-    """``Data`` of a validated ``QP`` with huge bounds dropped."""
+    """``Data`` of a validated ``QP`` with huge bounds dropped (one convexity factorization)."""
     H, g, C, l, u, lb, ub = qp
     lo, hi = jnp.concatenate([l, lb]), jnp.concatenate([u, ub])
-    bounds = jnp.concatenate([lo, hi])
-    b_norm = jnp.max(jnp.where(jnp.isfinite(bounds), jnp.abs(bounds), 0.0), initial=0.0)
-    tol = max(float(tol), 100.0 * float(jnp.finfo(g.dtype).eps))
+    tol = floor_tol(tol, g.dtype)
     Hs = 0.5 * (H + H.T)
-    return Data(Hs, g, C, lo, hi, lo == hi, b_norm, jnp.max(jnp.abs(g)), tol)
+    return Data(Hs, g, C, lo, hi, lo == hi, _acceptance.is_convex(Hs), tuple(qp), tol)
 
 
 def guess(d: Data, y0, yb0) -> Sides:
@@ -173,11 +150,11 @@ def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
     Ca = a[:, None] * C * P[None, :]
     rb = a * (b[:m] - C @ zb)
     CtC = Ca.T @ Ca
-    f64 = dtype == jnp.float64
-    rho = _RHO[f64] * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
+    cfg = settings(dtype)
+    rho = cfg.as_rho * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
     L = _cholesky(HP + rho * CtC)
     y = a * y_start  # of a dependent set, the split nearest the start
-    for _ in range(_ALM_STEPS[f64]):
+    for _ in range(cfg.as_steps):
         w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
         y = y - rho * (Ca @ w + rb)
     return w, a * y
@@ -190,39 +167,21 @@ def _cholesky(M):
 
 
 def check(d: Data, s: Sides, z, y, y_box) -> Check:
-    """The optimality check of ``(z, y, y_box)`` on the active sides ``s``."""
-    tol = d.tol
-    Hz = d.H @ z
-    Cty_box = d.C.T @ y + y_box
-    r_d = Hz + d.g + Cty_box
-    Az = jnp.concatenate([d.C @ z, z])
-    viol = jnp.stack([d.lo - Az, Az - d.hi])
+    """The acceptance test of ``(z, y, y_box)`` and the wrong-sign multipliers of the active
+    sides ``s`` (for the correction of a rejected set)."""
     yy = jnp.concatenate([y, y_box])
+    v = _acceptance.accept(d.qp, z, yy, d.tol, d.convex)
     # Wrong sign: y < 0 on an upper side, y > 0 on a lower side (equality rows: free sign).
     wrong = jnp.where(d.eq, 0.0, jnp.where(s.up, -yy, jnp.where(s.dn, yy, 0.0)))
-    # Complementarity: inactive sides carry y = 0 exactly; active sides must hold to lim_p.
-    gap = jnp.where(s.up | s.dn, jnp.abs(Az - jnp.where(s.up, d.hi, d.lo)), 0.0)
-    # Every norm in two reductions (each one is a kernel on a CPU); NaN propagates.
-    n_max = jnp.max(jnp.abs(jnp.stack([r_d, Hz, Cty_box])), axis=1)
-    p_max = jnp.max(jnp.stack([*viol, wrong, gap, jnp.abs(Az), jnp.abs(yy)]), axis=1)
-    p_res = jnp.maximum(jnp.max(p_max[:2]), 0.0)
-    lim_p = tol * (1.0 + jnp.maximum(p_max[4], d.b_norm))
-    lim_d = tol * (1.0 + jnp.maximum(jnp.maximum(n_max[1], n_max[2]), d.g_norm))
-    y_slack = tol * (1.0 + p_max[5])
-    ok = (
-        (p_res <= lim_p)
-        & (n_max[0] <= lim_d)
-        & (p_max[2] <= y_slack)
-        & (p_max[3] <= lim_p)
-        & jnp.isfinite(jnp.sum(n_max) + jnp.sum(p_max))
-    )
-    return Check(ok, p_res, n_max[0], viol, wrong, lim_p, y_slack)
+    y_slack = d.tol * (1.0 + jnp.max(jnp.abs(yy), initial=0.0))
+    return Check(v.ok, v.primal_residual, v.dual_residual, v.excess, wrong, y_slack)
 
 
-def result(s: Sides, z, y, y_box, chk: Check) -> WarmStep:
-    """The ``WarmStep`` of a checked candidate."""
+def result(s: Sides, z, y, y_box, chk: Check) -> MethodResult:
+    """The `MethodResult` of a checked candidate: SOLVED where accepted, else MAX_ITER."""
     dtype = z.dtype
-    return WarmStep(
-        z, y, y_box, s.dn.astype(dtype), s.up.astype(dtype), chk.ok,
-        chk.primal_residual, chk.dual_residual,
+    status = jnp.where(chk.ok, QPStatus.SOLVED, QPStatus.MAX_ITER).astype(jnp.int32)
+    return MethodResult(
+        z, jnp.concatenate([y, y_box]), status, jnp.zeros((), jnp.int32),
+        chk.primal_residual, chk.dual_residual, s.dn.astype(dtype), s.up.astype(dtype),
     )  # fmt: skip

@@ -24,7 +24,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import lax
 
-from ._active_set import Check, Sides, WarmStep, check, guess, prepare, result, solve_on
+from ._active_set import Check, Sides, check, guess, prepare, result, solve_on
+from ._contract import MethodResult
+from .status import QPStatus
 
 # Sides changed per round: those within this fraction of the largest violation (wrong sign).
 # From a warm start, changing every one at once (a plain primal-dual active-set step) cycled
@@ -37,11 +39,11 @@ COLD_FRACTION = 0.0
 
 
 def correct(s: Sides, chk: Check, eq, fraction: float) -> Sides:
-    """The next active set after the rejected check ``chk``: the sides violated beyond
-    ``lim_p`` by at least ``fraction`` (static) of the largest violation added, the sides whose
+    """The next active set after the rejected check ``chk``: the sides violated beyond their
+    limits by at least ``fraction`` (static) of the largest excess added, the sides whose
     multipliers have a wrong sign beyond ``y_slack`` by at least ``fraction`` of the largest
     dropped, equality rows ``eq: (p,)`` kept."""
-    excess = chk.viol - chk.lim_p  # (2, p)
+    excess = chk.excess  # (2, p)
     worst = jnp.max(excess, axis=0)
     add = (worst > 0) & (worst >= fraction * jnp.max(worst))
     add_lo, add_hi = add & (excess[0] > 0), add & (excess[1] > 0)
@@ -52,13 +54,17 @@ def correct(s: Sides, chk: Check, eq, fraction: float) -> Sides:
     return Sides(dn | eq, up | eq)
 
 
+def _ok(r: MethodResult):
+    return r.status == QPStatus.SOLVED
+
+
 def _changed(a: Sides, b: Sides):
     return jnp.any(a.dn != b.dn) | jnp.any(a.up != b.up)
 
 
 def first_round(qp, y0, yb0, tol: float):
     """The first round, from the active set of ``y0: (m,)``, ``yb0: (n,)``: ``(Data, Sides,
-    WarmStep, Check)``. ``qp``: a validated ``QP`` with huge bounds dropped and no gradients;
+    MethodResult, Check)``. ``qp``: a validated ``QP`` with huge bounds dropped and no gradients;
     ``tol`` static."""
     d = prepare(qp, tol)
     s = guess(d, y0, yb0)
@@ -67,21 +73,21 @@ def first_round(qp, y0, yb0, tol: float):
     return d, s, result(s, z, y, y_box, chk), chk
 
 
-def more_rounds(d, s: Sides, first: WarmStep, chk: Check, rounds: int, fraction: float):
+def more_rounds(d, s: Sides, first: MethodResult, chk: Check, rounds: int, fraction: float):
     """Rounds ``2..rounds`` (static; ``fraction``: see ``correct``) after the rejected first
     one (``s, first, chk``: its sides, candidate and check), in a ``lax.while_loop`` that stops
-    at the first accepted candidate or an unchanged set: ``(the last WarmStep, rounds run)``.
+    at the first accepted candidate or an unchanged set: ``(the last MethodResult, rounds run)``.
     The first round runs outside the loop: a loop round costs ~1.5x as much on a CPU (it fuses
     less), and most warm starts are accepted there."""
     nxt = correct(s, chk, d.eq, fraction)
 
     def cond(c):
         k, _, best, changed = c
-        return (k < rounds) & ~best.ok & changed
+        return (k < rounds) & ~_ok(best) & changed
 
     def body(c):
         k, s, best, _ = c
-        z, y, y_box = solve_on(d, s, best.y)
+        z, y, y_box = solve_on(d, s, best.y[: d.C.shape[0]])
         chk = check(d, s, z, y, y_box)
         nxt = correct(s, chk, d.eq, fraction)
         return k + 1, nxt, result(s, z, y, y_box, chk), _changed(nxt, s)
@@ -92,11 +98,11 @@ def more_rounds(d, s: Sides, first: WarmStep, chk: Check, rounds: int, fraction:
 
 def solve_rounds(qp, y0, yb0, tol: float, rounds: int, fraction: float = WARM_FRACTION):
     """At most ``rounds`` (static, >= 1) rounds from the active set of ``y0``, ``yb0``:
-    ``(the last WarmStep (ok where accepted), rounds run)``; the later rounds run only where
+    ``(the last MethodResult (ok where accepted), rounds run)``; the later rounds run only where
     the first is rejected (``lax.cond``)."""
     d, s, first, chk = first_round(qp, y0, yb0, tol)
     return lax.cond(
-        first.ok,
+        _ok(first),
         lambda: (first, jnp.int32(1)),
         lambda: more_rounds(d, s, first, chk, rounds, fraction),
     )

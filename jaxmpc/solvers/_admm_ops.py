@@ -19,9 +19,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from . import _acceptance
+
 Array = jax.Array
 HIGHEST = lax.Precision.HIGHEST
-BIG = 1e20  # a bound at or beyond this magnitude counts as infinite
 
 
 def mv(M, v):
@@ -50,18 +51,20 @@ class Scaled(NamedTuple):
 
 
 def sanitize(qp):
-    """``(H_sym, g, C, lo, hi, bad)``: non-finite matrix data replaced by 0 (``bad`` flags it),
-    bounds beyond ``BIG`` made infinite, NaN bounds flagged."""
+    """``(H_sym, g, C, lo, hi, bad, trivial)`` of a ``QP`` whose huge bounds are already
+    infinite (`_scaling.drop_huge_bounds`): non-finite matrix data replaced by 0 and NaN
+    bounds by infinite ones (``bad`` flags either), ``trivial``: some ``lo > hi``."""
     H, g, C, l, u, lb, ub = qp
     bad = ~(jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(C)))
     lo = jnp.concatenate([l, lb])
     hi = jnp.concatenate([u, ub])
-    bad = bad | jnp.any(jnp.isnan(lo)) | jnp.any(jnp.isnan(hi)) | jnp.any(lo > hi)
-    lo = jnp.where(lo <= -BIG, -jnp.inf, lo)
-    hi = jnp.where(hi >= BIG, jnp.inf, hi)
+    bad = bad | jnp.any(jnp.isnan(lo)) | jnp.any(jnp.isnan(hi))
+    trivial = jnp.any(lo > hi) | jnp.any(lo == jnp.inf) | jnp.any(hi == -jnp.inf)
+    lo = jnp.where(jnp.isnan(lo), -jnp.inf, lo)
+    hi = jnp.where(jnp.isnan(hi), jnp.inf, hi)
     fin = lambda x: jnp.where(jnp.isfinite(x), x, 0.0)  # noqa: E731
     H = fin(H)
-    return 0.5 * (H + H.T), fin(g), fin(C), lo, hi, bad
+    return 0.5 * (H + H.T), fin(g), fin(C), lo, hi, bad, trivial
 
 
 def _inv_sqrt_norm(v):
@@ -166,30 +169,17 @@ class Check(NamedTuple):
     act_hi: Array
 
 
-def kkt_check(H, g, C, lo, hi, z, y, tol) -> Check:
-    """Optimality to ``tol`` (relative, as the interior point's polish test): bounds met to
-    ``tol (1 + max(|Az|, |b|))``, stationarity to ``tol (1 + max(|Hz|, |A'y|, |g|))``, and
-    every multiplier above ``tol (1 + |y|_inf)`` of the right sign on a row at its bound."""
-    m = C.shape[0]
-    Az = jnp.concatenate([mv(C, z), z])
-    Hz = mv(H, z)
-    Aty = mtv(C, y[:m]) + y[m:]
-    viol = jnp.maximum(jnp.maximum(lo - Az, Az - hi), 0.0)
-    primal = jnp.max(viol, initial=0.0)
-    dual = jnp.max(jnp.abs(Hz + g + Aty))
-    b_max = jnp.max(jnp.where(jnp.isfinite(lo), jnp.abs(lo), 0.0), initial=0.0)
-    b_max = jnp.maximum(b_max, jnp.max(jnp.where(jnp.isfinite(hi), jnp.abs(hi), 0.0)))
-    lim_p = tol * (1.0 + jnp.maximum(jnp.max(jnp.abs(Az), initial=0.0), b_max))
-    lim_d = tol * (1.0 + jnp.maximum(jnp.max(jnp.abs(Hz)), jnp.max(jnp.abs(jnp.stack([Aty, g])))))
+def kkt_check(H, g, C, lo, hi, z, y, tol, convex) -> Check:
+    """The acceptance test of every method (:func:`._acceptance.accept_rows`) on the original
+    data, and the active sides: a multiplier above ``tol (1 + |y|_inf)`` on a side within its
+    limit."""
+    v = _acceptance.accept_rows(H, g, C, lo, hi, z, y, tol, convex)
     big_y = jnp.abs(y) > tol * (1.0 + jnp.max(jnp.abs(y), initial=0.0))
-    at_hi = hi - Az <= lim_p
-    at_lo = Az - lo <= lim_p
-    sign_ok = ~big_y | jnp.where(y > 0, at_hi, at_lo)
-    ok = (primal <= lim_p) & (dual <= lim_d) & jnp.all(sign_ok) & jnp.isfinite(primal + dual)
     dtype = z.dtype
-    act_hi = (big_y & (y > 0) & at_hi).astype(dtype)
-    act_lo = (big_y & (y < 0) & at_lo).astype(dtype)
-    return Check(primal, dual, ok, act_lo, act_hi)
+    at_bound = v.excess + 2.0 * v.limit >= 0.0  # (2, p): slack within the limit
+    act_hi = (big_y & (y > 0) & at_bound[1]).astype(dtype)
+    act_lo = (big_y & (y < 0) & at_bound[0]).astype(dtype)
+    return Check(v.primal_residual, v.dual_residual, v.ok, act_lo, act_hi)
 
 
 def guess_active(sp: Scaled, z, y):

@@ -1,8 +1,9 @@
-"""The QP contract every method of `solve_qp` shares: the problem `QP`, the result
-`QPSolution`, and the implicit derivative attached to a solution (`attach_derivatives`).
+"""The QP contract every method of `solve_qp` shares: the problem `QP`, the one result every
+method returns (`MethodResult`), the public `QPSolution`, built once at the face
+(`to_solution`) with the implicit derivative attached (`attach_derivatives`).
 
-Kept apart from `qp.py` so that each method module (interior point, ADMM) builds the same
-result without importing the public face.
+Kept apart from `qp.py` so that each method module (interior point, active set, kernel, ADMM)
+builds the same result without importing the public face.
 """
 
 from __future__ import annotations
@@ -45,8 +46,12 @@ class QPSolution(NamedTuple):
       y: (m,) multipliers of the rows ``C``: positive where ``C z = u`` is active, negative where
         ``C z = l`` is active; ``H z + g + C'y + y_box = 0``.
       y_box: (n,) multipliers of the box, same sign convention.
-      status: int32 scalar, a [`QPStatus`][jaxmpc.QPStatus] value.
-      iterations: int32 scalar, interior point iterations taken.
+      status: int32 scalar, a [`QPStatus`][jaxmpc.QPStatus] value. SOLVED only where
+        ``(z, y, y_box)`` passed the acceptance test (`jaxmpc.solvers.accept`); where
+        PRIMAL_INFEASIBLE, ``y, y_box`` are a checked Farkas certificate; where
+        DUAL_INFEASIBLE, ``z`` is a checked unbounded ray.
+      iterations: int32 scalar, the method's iterations (interior point or ADMM; 0 for an
+        active-set or kernel answer).
       primal_residual: scalar, ``max`` constraint violation of ``z`` (inf-norm).
       dual_residual: scalar, ``||H z + g + C'y + y_box||_inf``.
     """
@@ -58,6 +63,46 @@ class QPSolution(NamedTuple):
     iterations: Array
     primal_residual: Array
     dual_residual: Array
+
+
+class MethodResult(NamedTuple):
+    """What every method of `solve_qp` returns (no derivatives yet), in the units of the
+    problem it was given; ``status`` is already through the acceptance test
+    (:mod:`._acceptance`).
+
+    Attributes:
+      z: (n,) primal answer; the unbounded ray where DUAL_INFEASIBLE.
+      y: (p,) multipliers of ``[C; I]`` (``p = m + n``); the Farkas ray where
+        PRIMAL_INFEASIBLE.
+      status: int32, a `QPStatus` code.
+      iterations: int32, the method's iterations (0 for an active-set answer).
+      primal_residual, dual_residual: scalars as in `QPSolution`.
+      act_lo, act_hi: (p,) 1.0 on the active lower / upper sides (equality rows: both).
+    """
+
+    z: Array
+    y: Array
+    status: Array
+    iterations: Array
+    primal_residual: Array
+    dual_residual: Array
+    act_lo: Array
+    act_hi: Array
+
+
+def to_solution(qp: QP, out: MethodResult) -> QPSolution:
+    """The public `QPSolution` of a method's answer, differentiable through ``qp``."""
+    m = qp.C.shape[0]
+    z, y = attach_derivatives(qp, out.z, out.y, out.act_lo, out.act_hi)
+    return QPSolution(
+        z=z,
+        y=y[:m],
+        y_box=y[m:],
+        status=jnp.asarray(out.status, jnp.int32),
+        iterations=jnp.asarray(out.iterations, jnp.int32),
+        primal_residual=out.primal_residual,
+        dual_residual=out.dual_residual,
+    )
 
 
 @jax.custom_jvp

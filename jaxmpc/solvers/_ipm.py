@@ -38,16 +38,18 @@ CPU time of an iteration (~7 us per kernel launch).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
+from . import _acceptance, _active_set_iter, _scaling
+from ._contract import MethodResult
 from ._ipm_state import (  # noqa: F401  (re-exported: the status codes and setup)
     DUAL_INFEASIBLE,
     MAX_ITER,
     NUMERICAL_ERROR,
     POLISH,
     PRIMAL_INFEASIBLE,
-    RUNNING,
     SOLVED,
     START,
     Problem,
@@ -58,12 +60,15 @@ from ._ipm_state import (  # noqa: F401  (re-exported: the status codes and setu
     setup,
 )
 from ._ipm_steps import advance, check_candidate, direction, measure
+from .status import RUNNING, QPStatus
+
+REFINE_ROUNDS = 2  # active-set rounds after a converged answer rejected in the given units
 
 
-def initial_state(pb: Problem, sc, f64: bool, warm) -> State:
+def initial_state(pb: Problem, sc, warm) -> State:
     """Cold: ``z = 0`` and a START projection first; warm ``(z0, y0: (p,))``: slacks and
     multipliers pushed 1e-2 into the interior and a POLISH of the warm active set first."""
-    cx = context(pb, sc, f64)
+    cx = context(pb, sc)
     n, p = pb.g.shape[0], pb.rows.shape[1]
     dtype = pb.g.dtype
     ones = jnp.where(cx.has, 1.0, 0.0)
@@ -95,11 +100,59 @@ def solve(pb: Problem, warm, max_iter: int, tol: float) -> State:
         # The barrier keeps XLA from hoisting each cheap view of the data into a kernel of
         # its own: they are rebuilt here and fused into their consumers.
         rows, sc_b, flags, st = lax.optimization_barrier((pb.rows, sc, pb.flags, st))
-        cx = context(pb._replace(rows=rows, flags=flags), sc_b, cfg.f64)
+        cx = context(pb._replace(rows=rows, flags=flags), sc_b)
         ms = measure(cx, cfg, st)
         dr = direction(cx, cfg, st, ms)
         cd = check_candidate(cx, cfg, st, ms, dr)
         return advance(cx, cfg, st, ms, dr, cd)
 
-    state = initial_state(pb, sc, cfg.f64, warm)
+    state = initial_state(pb, sc, warm)
     return lax.while_loop(lambda st: st.status == RUNNING, body, state)
+
+
+def solve_method(qp, warm, max_iter: int, tol: float) -> MethodResult:
+    """The interior point method as a `solve_qp` method: the loop on the equilibrated ``qp``
+    (huge bounds dropped, no gradients; ``warm`` is ``None`` or ``(z, y, y_box)`` in its
+    units), then the acceptance test in the given units: SOLVED only where the answer passes
+    it, an infeasibility status only with a certificate that passes it (else MAX_ITER)."""
+    m = qp.C.shape[0]
+    data, sc = _scaling.equilibrate(qp)
+    if warm is not None:
+        z0, y0, yb0 = _scaling.scale_warm(sc, *warm)
+        warm = (z0, jnp.concatenate([y0, yb0]))
+    pb = setup(data)
+    st = solve(pb, warm, max_iter, tol)
+    z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
+    y = jnp.concatenate([y_row, y_box])
+    ray = sc.col * st.dz
+    convex = _acceptance.is_convex(qp.H)
+    verdict_tol = Settings.make(qp.g.dtype, max_iter, tol).tol
+    verdict = _acceptance.accept(qp, z, y, verdict_tol, convex)
+    trivial = pb.flags[1] & ~pb.flags[0]
+    H, g, C, lo, hi = _acceptance.rows(qp)
+    primal_ok = trivial | _acceptance.primal_certificate(C, lo, hi, y)
+    status = st.status
+    status = jnp.where(status == RUNNING, MAX_ITER, status)
+    status = jnp.where((status == SOLVED) & ~verdict.ok, MAX_ITER, status)
+    status = jnp.where((status == PRIMAL_INFEASIBLE) & ~primal_ok, MAX_ITER, status)
+    dual_ok = _acceptance.dual_certificate(H, g, C, lo, hi, ray)
+    status = jnp.where((status == DUAL_INFEASIBLE) & ~dual_ok, MAX_ITER, status)
+    status = jnp.where(~convex & ~pb.flags[0], QPStatus.NOT_CONVEX, status)
+    z = jnp.where(status == DUAL_INFEASIBLE, ray, z)
+    out = MethodResult(
+        z, y, status.astype(jnp.int32), st.iterations, verdict.primal_residual,
+        verdict.dual_residual, st.act[0], st.act[1],
+    )  # fmt: skip
+    # Converged on the equilibrated problem but rejected in the given units (a badly scaled
+    # column's stationarity, say): active-set rounds in these units from its active set,
+    # exact on that set, before calling it MAX_ITER.
+    rejected = (st.status == SOLVED) & ~verdict.ok & convex
+
+    def refine():
+        best, _ = _active_set_iter.solve_rounds(qp, y_row, y_box, verdict_tol, REFINE_ROUNDS)
+        take = best.status == SOLVED
+        return jax.tree.map(
+            lambda a, b: jnp.where(take, a, b), best._replace(iterations=out.iterations), out
+        )
+
+    return lax.cond(rejected, refine, lambda: out)

@@ -14,10 +14,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .settings import floor_tol, settings
+from .status import QPStatus
+
 Array = jax.Array
 
-SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, NUMERICAL_ERROR = range(5)
-RUNNING = -1
+SOLVED, MAX_ITER = int(QPStatus.SOLVED), int(QPStatus.MAX_ITER)
+PRIMAL_INFEASIBLE, DUAL_INFEASIBLE = int(QPStatus.PRIMAL_INFEASIBLE), int(QPStatus.DUAL_INFEASIBLE)
+NUMERICAL_ERROR = int(QPStatus.NUMERICAL_ERROR)
 IPM, POLISH, START = 0, 1, 2  # modes of the next iteration
 
 
@@ -33,7 +37,8 @@ class Problem(NamedTuple):
 
 
 class Settings(NamedTuple):
-    """Static numbers of one solve (Python floats, fixed by the dtype and ``tol``)."""
+    """Static numbers of one solve (Python floats, fixed by the dtype and ``tol``; drawn from
+    the one block, :mod:`.settings`)."""
 
     max_iter: int
     tol: float  # relative KKT tolerance, >= 100 eps
@@ -47,19 +52,18 @@ class Settings(NamedTuple):
 
     @staticmethod
     def make(dtype, max_iter: int, tol: float) -> Settings:
-        f64 = dtype == jnp.float64
-        eps = float(jnp.finfo(dtype).eps)
-        tol = max(float(tol), 100.0 * eps)
+        cfg = settings(dtype)
+        tol = floor_tol(tol, dtype)
         return Settings(
             max_iter=max_iter,
             tol=tol,
-            tol_loose=max(tol, 1e-6 if f64 else 1e-3),
-            eps_inf=max(tol, 1e-7) if f64 else 1e-4,
+            tol_loose=max(tol, cfg.ipm_tol_loose),
+            eps_inf=max(tol, cfg.eps_inf),
             tiny=float(jnp.finfo(dtype).tiny) * 1e10,
-            d_max=1.0 / eps**1.5 if f64 else 1.0 / eps,
-            delta_dyn=1e-12 if f64 else 1e-5,
-            d_fallback=1e8 if f64 else 1e4,
-            f64=f64,
+            d_max=cfg.ipm_d_max,
+            delta_dyn=cfg.ipm_delta_dyn,
+            d_fallback=cfg.ipm_d_fallback,
+            f64=jnp.dtype(dtype) == jnp.float64,
         )
 
 
@@ -117,10 +121,11 @@ def scalars(pb: Problem) -> Array:
     )
 
 
-def context(pb: Problem, sc: Array, f64: bool) -> Context:
+def context(pb: Problem, sc: Array) -> Context:
     """Named views of ``pb`` and its ``scalars``."""
     rows, flags = pb.rows, pb.flags
     fs, feq = rows[2:4], rows[4]
+    cfg = settings(pb.g.dtype)
     scale_H = jnp.maximum(jnp.maximum(sc[0], sc[1]), 1.0)
     return Context(
         H=pb.H,
@@ -139,10 +144,10 @@ def context(pb: Problem, sc: Array, f64: bool) -> Context:
         b_norm=sc[3],
         n_sides=jnp.maximum(sc[4], 1.0),
         a_col2=sc[5],
-        reg=(1e-10 if f64 else 1e-7) * scale_H,
-        rho=(1e4 if f64 else 1e2) * scale_H,
-        prox=(1e-9 if f64 else 1e-6) * scale_H,
-        d_eq=feq * (1e8 if f64 else 1e4) * scale_H,
+        reg=cfg.ipm_reg * scale_H,
+        rho=cfg.ipm_rho * scale_H,
+        prox=cfg.ipm_prox * scale_H,
+        d_eq=feq * cfg.ipm_d_eq * scale_H,
         bad=flags[0],
         trivial=flags[1],
         sgn=jnp.asarray([[1.0], [-1.0]], pb.g.dtype),

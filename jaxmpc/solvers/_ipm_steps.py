@@ -21,13 +21,13 @@ from ._ipm_state import (
     NUMERICAL_ERROR,
     POLISH,
     PRIMAL_INFEASIBLE,
-    RUNNING,
     SOLVED,
     START,
     Context,
     Settings,
     State,
 )
+from .status import RUNNING
 
 Array = jax.Array
 MAX_POLISH = 8  # polish attempts in a row

@@ -1,8 +1,8 @@
-"""The native dual active-set kernel (`jaxmpc.native`, ``src/dual_active_set.cc``) as a
-candidate for :func:`jaxmpc.solve_qp`. The kernel ends with the exact KKT check of an
-active-set round (:func:`._active_set.check`: the same formulas, in C++; the two are compared
-in ``tests/test_native.py``), so a wrong or unfinished kernel answer can only cost time (the
-caller falls back to the interior point method), never a wrong SOLVED."""
+"""The native dual active-set kernel (`jaxmpc.native`, ``src/dual_active_set*``) as a method of
+:func:`jaxmpc.solve_qp`. The kernel ends with the acceptance test of every method, written
+again in C++ (``src/qp_check.h``, the formulas of :func:`._acceptance.accept`; the two are
+compared in ``tests/test_native.py``), and its Cholesky factorization of ``H`` is the
+convexity proof; so a wrong or unfinished kernel answer is never SOLVED."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import native
-from ._active_set import WarmStep
+from ._contract import MethodResult
+from .status import QPStatus
 
 
 def usable(qp) -> bool:
@@ -19,9 +20,10 @@ def usable(qp) -> bool:
     return native.available(qp.g.dtype)
 
 
-def solve(qp, tol: float, max_iter: int | None = None) -> WarmStep:
-    """One kernel solve of a validated ``QP`` (huge bounds dropped, no gradients), checked to
-    ``tol``: ``WarmStep.ok`` where the answer is optimal. ``max_iter`` (static): the kernel's
+def solve(qp, tol: float, max_iter: int | None = None) -> MethodResult:
+    """One kernel solve of a validated ``QP`` (huge bounds dropped, no gradients), tested at
+    ``tol``: SOLVED where accepted, NUMERICAL_ERROR for non-finite data or an ``H`` whose
+    Cholesky factorization failed, MAX_ITER otherwise. ``max_iter`` (static): the kernel's
     limit on sides added, by default ``2 p + 10`` with ``p = m + n`` rows of ``[C; I]``."""
     n, m = qp.g.shape[0], qp.C.shape[0]
     max_iter = 2 * (m + n) + 10 if max_iter is None else max_iter
@@ -35,7 +37,10 @@ def solve(qp, tol: float, max_iter: int | None = None) -> WarmStep:
         (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar),
         vmap_method="broadcast_all",
     )
-    z, y, act_lo, act_hi, checked, _, _ = call(
+    z, y, act_lo, act_hi, checked, kernel_status, _ = call(
         qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter)
     )
-    return WarmStep(z, y[:m], y[m:], act_lo, act_hi, checked[0] > 0, checked[1], checked[2])
+    failed = jnp.where(kernel_status == QPStatus.NUMERICAL_ERROR, kernel_status, QPStatus.MAX_ITER)
+    status = jnp.where(checked[..., 0] > 0, QPStatus.SOLVED, failed).astype(jnp.int32)
+    zero = jnp.zeros(jnp.shape(status), jnp.int32)
+    return MethodResult(z, y, status, zero, checked[..., 1], checked[..., 2], act_lo, act_hi)

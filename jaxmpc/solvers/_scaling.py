@@ -23,9 +23,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from .settings import NO_BOUND
+
 Array = jax.Array
 
-NO_BOUND = 1e20  # a bound at or beyond this magnitude means none (OSQP/Clarabel convention)
 _RUIZ_ITERS = 3
 _CLIP = (1e-4, 1e4)
 
@@ -45,7 +46,8 @@ def _norm_scale(v):
 
 
 def drop_huge_bounds(qp):
-    """Bounds of magnitude ``>= NO_BOUND`` become infinite (NaN stays NaN)."""
+    """The one sanitizer of the bounds: magnitudes ``>= NO_BOUND`` become infinite (a
+    finite bound below it is a constraint; NaN stays NaN, and every method reports it)."""
 
     def lower(b):
         return jnp.where(b <= -NO_BOUND, -jnp.inf, b)

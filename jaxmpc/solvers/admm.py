@@ -18,12 +18,15 @@ Algorithm (Stellato et al., OSQP, 2020), on the Ruiz-scaled problem (:mod:`._adm
   dual infeasibility certificates on the last step; and an update of ``rho`` (a new ``M``) when
   the primal/dual residual ratio is off by more than 5.
 
-Status: SOLVED only when the returned ``(z, y)`` passes the KKT check at ``tol`` on the
-original data (``_admm_ops.kkt_check``: the interior point's polish test); MAX_ITER when
-``max_iter`` iterations pass without that; PRIMAL_INFEASIBLE / DUAL_INFEASIBLE from the
-certificates; NUMERICAL_ERROR for non-finite data or iterate. Under ``vmap`` the batch runs until
-its slowest member stops (finished members are frozen) and ``lax.cond`` becomes a select, so the
-polish and the ``rho`` update are computed at every check for the whole batch.
+Status: SOLVED only when the returned ``(z, y)`` passes the acceptance test of every method
+at ``tol`` on the original data (:func:`._acceptance.accept`); MAX_ITER when ``max_iter``
+iterations pass without that; PRIMAL_INFEASIBLE / DUAL_INFEASIBLE only where OSQP's tests on
+the last step hold and the step, in the original units, passes the certificate tests of
+:mod:`._acceptance` (then returned as the ray); NUMERICAL_ERROR for non-finite data or
+iterate; NOT_CONVEX where ``H`` fails the convexity factorization.
+Under ``vmap`` the batch runs until its slowest member stops (finished members are
+frozen) and ``lax.cond`` becomes a select, so the polish and the ``rho`` update are
+computed at every check for the whole batch.
 """
 
 from __future__ import annotations
@@ -36,11 +39,15 @@ from jax import lax
 
 import jaxmpc.solvers._admm_ops as ops
 
-from ._contract import QPSolution, attach_derivatives
+from . import _acceptance
+from ._contract import MethodResult
+from .settings import floor_tol, settings
+from .status import RUNNING, QPStatus
 
 Array = jax.Array
-SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, NUMERICAL_ERROR = range(5)
-RUNNING = -1
+spd_inverse = ops.spd_inverse  # the explicit inverse of ``ADMMOptions.inverse`` (public)
+SOLVED, MAX_ITER, NUMERICAL_ERROR = QPStatus.SOLVED, QPStatus.MAX_ITER, QPStatus.NUMERICAL_ERROR
+PRIMAL_INFEASIBLE, DUAL_INFEASIBLE = QPStatus.PRIMAL_INFEASIBLE, QPStatus.DUAL_INFEASIBLE
 
 
 class ADMMOptions(NamedTuple):
@@ -114,13 +121,13 @@ def _residuals(sp: ops.Scaled, x, z, y):
 
 def _check(data, sp, st: _State, step, opts: ADMMOptions, limits):
     """End of a chunk: KKT check, polish, certificates, rho update, status."""
-    H, g, C, lo, hi = data
+    H, g, C, lo, hi, convex = data
     x, z, y, dx, dy = step
     tol, eps_admm, eps_inf, max_iter = limits
     prim, dual, p_scale, d_scale = _residuals(sp, x, z, y)
     loose = (prim <= eps_admm * (1.0 + p_scale)) & (dual <= eps_admm * (1.0 + d_scale))
     zu, yu = ops.unscale(sp, x, y)
-    chk = ops.kkt_check(H, g, C, lo, hi, zu, yu, tol)
+    chk = ops.kkt_check(H, g, C, lo, hi, zu, yu, tol, convex)
     refine = 2 if g.dtype == jnp.float64 else 3
 
     def try_polish(_):
@@ -128,7 +135,7 @@ def _check(data, sp, st: _State, step, opts: ADMMOptions, limits):
             act_lo, act_hi = carry
             xp, yp = ops.polish(sp, act_lo, act_hi, refine, opts.inverse)
             zp, ypu = ops.unscale(sp, xp, yp)
-            return xp, yp, zp, ypu, ops.kkt_check(H, g, C, lo, hi, zp, ypu, tol)
+            return xp, yp, zp, ypu, ops.kkt_check(H, g, C, lo, hi, zp, ypu, tol, convex)
 
         def retry(_, carry):
             act, out = carry
@@ -150,6 +157,10 @@ def _check(data, sp, st: _State, step, opts: ADMMOptions, limits):
     best = jax.tree.map(lambda a, b: jnp.where(use_p, a, b), (zp, ypu, pchk), (zu, yu, chk))
     solved = chk.ok | pchk.ok
     pinf, dinf = ops.certificates(sp, dx, dy, eps_inf)
+    # The rays in the original units, checked by the one certificate test.
+    ray_z, ray_y = ops.unscale(sp, dx, dy)
+    pinf = pinf & _acceptance.primal_certificate(C, lo, hi, ray_y)
+    dinf = dinf & _acceptance.dual_certificate(H, g, C, lo, hi, ray_z)
     it = st.it + opts.check_every
     finite = jnp.isfinite(jnp.sum(x) + jnp.sum(z) + jnp.sum(y))
     status = jnp.where(
@@ -176,6 +187,8 @@ def _check(data, sp, st: _State, step, opts: ADMMOptions, limits):
             rho,
         )
     sol = jnp.concatenate([best[0], best[1]])
+    sol = jnp.where(status == PRIMAL_INFEASIBLE, jnp.concatenate([best[0], ray_y]), sol)
+    sol = jnp.where(status == DUAL_INFEASIBLE, jnp.concatenate([ray_z, best[1]]), sol)
     act = jnp.stack([best[2].act_lo, best[2].act_hi])
     res = jnp.stack([best[2].primal, best[2].dual])
     return st._replace(
@@ -203,8 +216,8 @@ def solve(qp, warm_start=None, max_iter: int = 4000, tol: float = 1e-9, options=
       options: :class:`ADMMOptions` (``None``: defaults).
 
     Returns:
-      ``(z: (n,), y: (p,), act: (2, p), status, iterations, primal_res, dual_res)``, with
-      ``y = [y_C; y_box]`` and ``act`` the lower/upper active sides of the returned point.
+      MethodResult: ``y = [y_C; y_box]``, ``act_lo, act_hi`` the active sides of the returned
+      point.
     """
     opts = ADMMOptions() if options is None else options
     if not isinstance(opts, ADMMOptions):
@@ -227,9 +240,10 @@ def _refine_mixed(qp, out, tol: float, opts: ADMMOptions):
     built in the lower one (:func:`._admm_ops.kkt_refine`). SOLVED only if the result passes
     the KKT check at ``tol`` in ``qp``'s dtype; a lower-precision SOLVED that does not
     becomes MAX_ITER."""
-    z, y, act, status, it, _, _ = out
+    z, y, status, it = out.z, out.y, out.status, out.iterations
     dtype = qp.g.dtype
-    H, g, C, lo, hi, _ = ops.sanitize(qp)
+    H, g, C, lo, hi, _, _ = ops.sanitize(qp)
+    convex = _acceptance.is_convex(H)
     cast = lambda a: a.astype(z.dtype)  # noqa: E731
     low = ops.ruiz(*map(cast, (H, g, C, lo, hi)), opts.scaling_iters)
     D, E, c = (low.D.astype(dtype), low.E.astype(dtype), low.c.astype(dtype))
@@ -247,21 +261,20 @@ def _refine_mixed(qp, out, tol: float, opts: ADMMOptions):
     )
     # Rows at a bound (to the lower precision's tolerance) with a multiplier not of the wrong
     # sign: the polish's active set, weakly active rows included.
-    del act
     Az = ops.A_mv(low, cast(z) / low.D)
     ys_low = low.c * y / low.E
     lim = 100.0 * float(jnp.finfo(z.dtype).eps) * (1.0 + jnp.max(jnp.abs(Az)))
     small = lim * (1.0 + jnp.max(jnp.abs(ys_low)))
     act_hi = (low.hi - Az <= lim) & (ys_low >= -small) & jnp.isfinite(low.hi)
     act_lo = (Az - low.lo <= lim) & (ys_low <= small) & jnp.isfinite(low.lo) & ~act_hi
-    tol = max(float(tol), 100.0 * float(jnp.finfo(dtype).eps))
+    tol = floor_tol(tol, dtype)
     x0, y0 = z.astype(dtype) / D, c * y.astype(dtype) / E
 
     def attempt(act_lo, act_hi):
         op = ops.kkt_operator(low, act_lo, act_hi, opts.inverse)
         x, ys = ops.kkt_refine(sp, op, x0, y0, 6, solve_sp=low)
         zh, yh = ops.unscale(sp, x, ys)
-        return x, ys, zh, yh, ops.kkt_check(H, g, C, lo, hi, zh, yh, tol)
+        return x, ys, zh, yh, ops.kkt_check(H, g, C, lo, hi, zh, yh, tol, convex)
 
     # Active-set corrections (the lower precision may misjudge a nearly active row).
     def retry(_, carry):
@@ -277,19 +290,20 @@ def _refine_mixed(qp, out, tol: float, opts: ADMMOptions):
     keep = status == SOLVED
     zh = jnp.where(keep, zh, z.astype(dtype))
     yh = jnp.where(keep, yh, y.astype(dtype))
-    act = jnp.stack([chk.act_lo, chk.act_hi])
-    return zh, yh, act, new_status.astype(jnp.int32), it, chk.primal, chk.dual
+    return MethodResult(
+        zh, yh, new_status.astype(jnp.int32), it, chk.primal, chk.dual, chk.act_lo, chk.act_hi
+    )
 
 
 def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
     """The ADMM loop in ``qp``'s own dtype; returns what :func:`solve` does."""
-    H, g, C, lo, hi, bad = ops.sanitize(qp)
+    H, g, C, lo, hi, bad, trivial = ops.sanitize(qp)
     dtype = g.dtype
     n, p = g.shape[0], lo.shape[0]
-    eps = float(jnp.finfo(dtype).eps)
-    tol = max(float(tol), 100.0 * eps)
+    tol = floor_tol(tol, dtype)
     eps_admm = jnp.inf if opts.eps_admm is None else max(float(opts.eps_admm), tol)
-    eps_inf = 1e-5 if dtype == jnp.float64 else 1e-4
+    eps_inf = max(settings(dtype).eps_inf, tol)
+    convex = _acceptance.is_convex(H)
     sp = ops.ruiz(H, g, C, lo, hi, opts.scaling_iters)
     rho = jnp.asarray(opts.rho, dtype)
     M = ops.admm_matrix(sp, ops.row_rho(sp.lo, sp.hi, rho), opts.sigma, opts.inverse)
@@ -312,9 +326,9 @@ def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
         zeros,
         jnp.full((2,), jnp.inf, dtype),
         jnp.int32(0),
-        jnp.where(bad, NUMERICAL_ERROR, RUNNING).astype(jnp.int32),
+        _initial_status(bad, trivial, convex),
     )
-    data = (H, g, C, lo, hi)
+    data = (H, g, C, lo, hi, convex)
     limits = (tol, eps_admm, eps_inf, max_iter)
 
     def body(st: _State) -> _State:
@@ -324,31 +338,13 @@ def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
         return jax.tree.map(lambda a, b: jnp.where(st.status == RUNNING, a, b), new, st)
 
     st = lax.while_loop(lambda s: s.status == RUNNING, body, st)
-    return st.sol[:n], st.sol[n:], st.act, st.status, st.it, st.res[0], st.res[1]
+    act = st.act
+    return MethodResult(st.sol[:n], st.sol[n:], st.status, st.it, st.res[0], st.res[1], *act)
 
 
-def solve_qp_admm(qp, warm_start=None, max_iter: int = 4000, tol: float = 1e-9, options=None):
-    """:func:`solve` returning a :class:`~jaxmpc.solvers.qp.QPSolution` with the shared
-    implicit derivative (``qp`` validated; ``warm_start``: a ``QPSolution`` or ``None``)."""
-
-    m = qp.C.shape[0]
-    dtype = qp.g.dtype
-    data = jax.tree.map(lax.stop_gradient, qp)
-    warm = None
-    if warm_start is not None:
-        z0 = jnp.asarray(warm_start.z, dtype)
-        y0 = jnp.concatenate(
-            [jnp.asarray(warm_start.y, dtype), jnp.asarray(warm_start.y_box, dtype)]
-        )
-        warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in (z0, y0))
-    z, y, act, status, it, pres, dres = solve(data, warm, max_iter, tol, options)
-    z, y = attach_derivatives(qp, z, lax.stop_gradient(y), act[0], act[1])
-    return QPSolution(
-        z=z,
-        y=y[:m],
-        y_box=y[m:],
-        status=status,
-        iterations=it,
-        primal_residual=pres,
-        dual_residual=dres,
-    )
+def _initial_status(bad, trivial, convex):
+    """NUMERICAL_ERROR for non-finite data, PRIMAL_INFEASIBLE for crossed bounds (their own
+    certificate), NOT_CONVEX, else RUNNING."""
+    status = jnp.where(convex, RUNNING, QPStatus.NOT_CONVEX)
+    status = jnp.where(trivial, PRIMAL_INFEASIBLE, status)
+    return jnp.where(bad, NUMERICAL_ERROR, status).astype(jnp.int32)

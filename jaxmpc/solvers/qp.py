@@ -103,31 +103,52 @@ import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._native_qp as _native_qp
 import jaxmpc.solvers._scaling as _scaling
 
-from ._contract import QP, QPSolution, attach_derivatives
-from .admm import solve_qp_admm
+from ._contract import QP, MethodResult, QPSolution, to_solution
+from .admm import ADMMOptions
+from .admm import solve as _solve_admm
+from .settings import floor_tol
 from .status import QPStatus
 
-__all__ = ["QP", "QPSolution", "QPStatus", "solve_qp"]
+__all__ = [
+    "METHODS",
+    "QP",
+    "ActiveSetOptions",
+    "QPSolution",
+    "QPStatus",
+    "select_method",
+    "solve_qp",
+]
 
 Array = jax.Array
-# Active-set rounds before the interior point method: from a warm start, and cold (from the
-# equality rows alone) where ``n <= COLD_MAX_N``. A round is one n x n Cholesky: on the bench's
-# 300-step loop, cold rounds accepted 84/100 OCP 2 instances within 8 rounds (90 within 12),
-# but a rejected cold start costs its rounds on top of the interior point method (at N = 50,
-# n = 150, from a zero guess, the single solve took 2x as long).
-WARM_ROUNDS = 6
-COLD_ROUNDS = 8
-COLD_MAX_N = 128
-
-
+METHODS = ("auto", "ipm", "active_set", "native", "admm")
 _FIELDS = ("H", "g", "C", "l", "u", "lb", "ub")
+
+
+class ActiveSetOptions(NamedTuple):
+    """Static settings of the active-set rounds (``method="auto"`` and ``"active_set"``).
+
+    Attributes:
+      warm_rounds: rounds from a warm start's active set (each one Cholesky factorization).
+      cold_rounds: rounds from the equality rows alone, without a warm start.
+      cold_max_n: without a warm start, the rounds (and on a CPU the kernel) run only for
+        ``n <= cold_max_n`` (``"auto"``); a rejected cold start costs its rounds on top of
+        the interior point method, and grows with ``n`` (`benchmarks/bench.py`'s horizon
+        rows measure it).
+    """
+
+    warm_rounds: int = 6
+    cold_rounds: int = 8
+    cold_max_n: int = 128
 
 
 def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def _validate(qp: QP, warm_start: QPSolution | None, max_iter, tol) -> QP:
+def validate(qp: QP, warm_start: QPSolution | None, max_iter, tol) -> QP:
+    """``qp`` with every field an array of one floating dtype; raises ``TypeError`` /
+    ``ValueError`` naming the argument for a wrong type, shape, iteration limit or tolerance,
+    or crossed concrete bounds."""
     if not isinstance(qp, QP):
         raise TypeError(f"qp: expected a jaxmpc.QP, got {type(qp).__name__}")
     if not isinstance(max_iter, int | np.integer) or isinstance(max_iter, bool) or max_iter < 1:
@@ -170,42 +191,87 @@ def _validate(qp: QP, warm_start: QPSolution | None, max_iter, tol) -> QP:
     return QP(*(jnp.asarray(arrs[k], dtype) for k in _FIELDS))
 
 
+def _check_method(method, options):
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    wanted = {"admm": ADMMOptions, "auto": ActiveSetOptions, "active_set": ActiveSetOptions}
+    kind = wanted.get(method)
+    if options is not None and (kind is None or not isinstance(options, kind)):
+        expected = "None" if kind is None else f"a {kind.__name__} or None"
+        raise TypeError(
+            f"options: expected {expected} for method={method!r}, got {type(options).__name__}"
+        )
+
+
+def _check_native(qp: QP):
+    if not _native_qp.usable(qp):
+        raise ValueError(
+            f"method='native': no native kernel for {qp.g.dtype} here (see "
+            "jaxmpc.native.status()); use method='auto' or 'active_set'"
+        )
+    if jax.default_backend() != "cpu":
+        raise ValueError("method='native': the kernel runs on the CPU only; use method='auto'")
+
+
+def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) -> list[str]:
+    """The rule of ``method="auto"`` for one problem, as the ordered list of stages it tries
+    (each stage runs only where the ones before it were rejected by the acceptance test):
+
+    1. ``"warm_round"``: with a warm start, one active-set round on its active set;
+    2. on a CPU with the native kernels built (`jaxmpc.native.available`), and
+       ``n <= cold_max_n`` or a warm start: ``"native"``; elsewhere ``"active_set"`` (more
+       rounds, from the warm set or, cold and ``n <= cold_max_n``, from the equality rows);
+    3. ``"ipm"``, the interior point method, which alone may report infeasibility.
+
+    Under ``jax.vmap`` (a batch) the rule is ``["ipm"]``: a ``lax.cond`` with a batched
+    predicate runs both branches, so the stages before it would cost every member their time.
+    Call it to see what a solve will run; shapes and dtype decide it, never values.
+    """
+    opts = ActiveSetOptions() if options is None else options
+    n = jnp.shape(qp.g)[0]
+    small = n <= opts.cold_max_n
+    stages = ["warm_round"] if warm_start is not None else []
+    if _native_qp.usable(qp) and jax.default_backend() == "cpu" and small:
+        stages.append("native")
+    elif small or warm_start is not None:
+        stages.append("active_set")
+    return stages + ["ipm"]
+
+
 def solve_qp(
     qp: QP,
     *,
     warm_start: QPSolution | None = None,
     max_iter: int = 50,
     tol: float = 1e-9,
-    method: str = "ipm",
+    method: str = "auto",
+    options: ActiveSetOptions | ADMMOptions | None = None,
 ) -> QPSolution:
-    """Solve one convex QP: active-set rounds first, a primal-dual interior point method where
-    they are rejected (the rule: module docstring, "Active set first").
+    """Solve one convex QP (module docstring: the problem, the methods, the acceptance test).
 
     Args:
       qp: the problem; see [`QP`][jaxmpc.QP] for shapes.  Arrays of one floating dtype (mixed
-        dtypes are promoted); float32 and float64 both work. In float32 a well-conditioned
-        problem (the OCP's) solves to ~1e-5; an ill-conditioned one (the hard instances:
-        scaled, degenerate, LPs) often ends at MAX_ITER, but a definite status (SOLVED,
-        infeasible) was never wrong there (``tests/test_qp_hard.py``).
+        dtypes are promoted); float32 and float64 both work; the solution has that dtype.
       warm_start: a previous [`QPSolution`][jaxmpc.QPSolution] of a problem with the same
-        shapes. Unbatched, its active set (the multipliers' signs) is tried first and
-        corrected for up to ``WARM_ROUNDS`` rounds (`solvers._active_set_iter`: one
-        factorization and a KKT check to ``tol`` in the given units per round; accepted:
-        SOLVED with 0 iterations); where every round is rejected, and always under ``vmap``,
-        its ``z, y, y_box`` seed the interior point method (slacks and multipliers pushed
-        1e-2 into the interior). Without it, problems with ``n <= COLD_MAX_N`` try up to
-        ``COLD_ROUNDS`` rounds from the equality rows alone first (unbatched).
-      max_iter: static iteration limit.
-      tol: static relative tolerance on primal/dual residuals and the duality gap; floored at
-        ``100 * eps`` of the dtype (about 1.2e-5 in float32).
-
-      method: static; ``"ipm"`` (default, this interior point method) or ``"admm"``
-        (`jaxmpc.solvers.admm`: matrix-vector iterations, for large ``vmap`` batches on a
-        GPU; ``max_iter`` then counts ADMM iterations, a few hundred to thousands).
+        shapes: its active set (the multipliers' signs) is tried first by the active-set
+        methods, and its ``z, y, y_box`` seed the interior point method and ADMM.
+      max_iter: static iteration limit of the interior point method (of ADMM for
+        ``method="admm"``: a few hundred to thousands).
+      tol: static relative tolerance of the acceptance test, floored at ``100 eps`` of the
+        dtype (`jaxmpc.solvers.settings.floor_tol`; about 1.2e-5 in float32).
+      method: static; ``"auto"`` (the rule of `select_method`), ``"ipm"`` (the interior point
+        method alone), ``"active_set"`` (the JAX active-set rounds alone), ``"native"`` (the
+        C++ dual active-set kernel alone: CPU, needs ``H`` positive definite), ``"admm"``
+        (matrix-vector iterations, for large ``vmap`` batches on a GPU). A method that finds
+        no accepted answer reports MAX_ITER (``"active_set"`` and ``"native"`` never report
+        infeasibility).
+      options: static; `ActiveSetOptions` for ``"auto"`` and ``"active_set"``,
+        `jaxmpc.solvers.admm.ADMMOptions` for ``"admm"``, ``None`` for the defaults.
 
     Returns:
       QPSolution: ``z, y, y_box`` are differentiable (implicit differentiation) with
-      respect to every array of ``qp``.
+      respect to every array of ``qp``; ``status`` is SOLVED only where the answer passed the
+      acceptance test.
 
     Examples:
         `min 1/2 ||z||^2 - z_1 - z_2` subject to `z_1 + z_2 <= 1`, `0 <= z <= 1`: the
@@ -221,134 +287,95 @@ def solve_qp(
         >>> [round(float(v), 5) for v in sol.z], round(float(sol.y[0]), 5)
         ([0.5, 0.5], 0.5)
     """
-    if method not in ("ipm", "admm"):
-        raise ValueError(f"method: expected 'ipm' or 'admm', got {method!r}")
-    qp = _validate(qp, warm_start, max_iter, tol)
-    if method == "admm":
-        return solve_qp_admm(qp, warm_start, max_iter, tol)
+    _check_method(method, options)
+    qp = validate(qp, warm_start, max_iter, tol)
+    tol = floor_tol(tol, qp.g.dtype)
     qp = _scaling.drop_huge_bounds(qp)
-    m = qp.C.shape[0]
     data = jax.tree.map(lax.stop_gradient, qp)
-    if warm_start is None and qp.g.shape[0] > COLD_MAX_N:
-        out = _solve_ipm(data, None, max_iter, tol)
-    elif warm_start is None:
-        out = _solve_active_first(data, None, max_iter, tol)
-    else:
+    warm = None
+    if warm_start is not None:
         dtype = qp.g.dtype
         w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
         warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
-        out = _solve_active_first(data, warm, max_iter, tol)
-    z, y = attach_derivatives(
-        qp, out.z, jnp.concatenate([out.y, out.y_box]), out.act_lo, out.act_hi
-    )
-    return QPSolution(
-        z=z,
-        y=y[:m],
-        y_box=y[m:],
-        status=out.status,
-        iterations=out.iterations,
-        primal_residual=out.primal_residual,
-        dual_residual=out.dual_residual,
-    )
+    if method == "ipm":
+        out = _ipm.solve_method(data, warm, max_iter, tol)
+    elif method == "admm":
+        admm_warm = None if warm is None else (warm[0], jnp.concatenate(warm[1:]))
+        out = _solve_admm(data, admm_warm, max_iter, tol, options)
+    elif method == "native":
+        _check_native(qp)
+        out = _native_qp.solve(data, tol)
+    elif method == "active_set":
+        out = _solve_active_set(data, warm, tol, options or ActiveSetOptions())
+    else:
+        out = _solve_auto(data, warm, max_iter, tol, options or ActiveSetOptions())
+    return to_solution(qp, out)
 
 
-class _Result(NamedTuple):
-    """One branch's answer (no derivatives yet); ``act_lo, act_hi: (m + n,)``."""
-
-    z: Array
-    y: Array
-    y_box: Array
-    status: Array
-    iterations: Array
-    primal_residual: Array
-    dual_residual: Array
-    act_lo: Array
-    act_hi: Array
-
-
-def _solve_active_first(qp: QP, warm, max_iter: int, tol: float) -> _Result:
-    """One problem: active-set rounds (:mod:`._active_set_iter`) from the warm start's active
-    set (``warm = (z, y, y_box)``) or, cold (``warm = None``), from the equality rows alone;
-    the interior point method only where they are rejected (``lax.cond``; the first round runs
-    outside the later rounds' cond, most warm starts stop there). Batched (``vmap``), a cond
-    would run every branch for every member, so the batched rule runs the interior point
-    method alone (from a warm start its first polish tries the same warm active set):
-    vmapped throughput stays as without the rounds."""
+def _solve_active_set(qp: QP, warm, tol: float, opts: ActiveSetOptions) -> MethodResult:
+    """The JAX active-set rounds alone: from the warm start's active set or, cold, from the
+    equality rows (MAX_ITER where every round is rejected); ``iterations``: rounds run."""
     cold = warm is None
-    if cold:
-        dtype = qp.g.dtype
-        zeros = jnp.zeros(qp.g.shape, dtype)
-        warm = (zeros, jnp.zeros((qp.C.shape[0],), dtype), zeros)
-    rounds = COLD_ROUNDS if cold else WARM_ROUNDS
+    y0, yb0 = _cold_start(qp)[1:] if cold else warm[1:]
+    rounds = opts.cold_rounds if cold else opts.warm_rounds
     fraction = _active_set_iter.COLD_FRACTION if cold else _active_set_iter.WARM_FRACTION
+    best, k = _active_set_iter.solve_rounds(qp, y0, yb0, tol, rounds, fraction)
+    return best._replace(iterations=k)
 
-    def fast(ws):
-        return _Result(
-            ws.z, ws.y, ws.y_box, jnp.asarray(QPStatus.SOLVED, jnp.int32),
-            jnp.zeros((), jnp.int32), ws.primal_residual, ws.dual_residual, ws.act_lo, ws.act_hi,
-        )  # fmt: skip
 
-    def ipm(qp, warm):
-        return _solve_ipm(qp, None if cold else warm, max_iter, tol)
+def _cold_start(qp: QP):
+    dtype = qp.g.dtype
+    zeros = jnp.zeros(qp.g.shape, dtype)
+    return zeros, jnp.zeros((qp.C.shape[0],), dtype), zeros
 
-    def rounds_then_ipm(qp, warm, d, s, first, chk):
-        ws, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
-        return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
 
-    def rounds_path(qp, warm):  # the rounds, then the interior point method
-        d, s, first, chk = _active_set_iter.first_round(qp, warm[1], warm[2], tol)
-        later = lambda: rounds_then_ipm(qp, warm, d, s, first, chk)  # noqa: E731
-        return lax.cond(first.ok, lambda: fast(first), later)
+def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
+    """The rule of `select_method`, one problem at a time: each stage behind a ``lax.cond``
+    on the previous stage's acceptance; the batched rule (``custom_vmap``) runs the interior
+    point method alone."""
+    cold = warm is None
+    start = _cold_start(qp) if cold else warm
+    rounds = opts.cold_rounds if cold else opts.warm_rounds
+    fraction = _active_set_iter.COLD_FRACTION if cold else _active_set_iter.WARM_FRACTION
+    small = qp.g.shape[0] <= opts.cold_max_n
 
-    def kernel_then_ipm(qp, warm):  # the native kernel; the interior point method where rejected
-        ws = _native_qp.solve(qp, tol)
-        return lax.cond(ws.ok, lambda: fast(ws), lambda: ipm(qp, warm))
+    def ipm(qp, start):
+        return _ipm.solve_method(qp, None if cold else start, max_iter, tol)
+
+    def then(result, fallback):
+        return lax.cond(result.status == QPStatus.SOLVED, lambda: result, fallback)
+
+    def rounds_then_ipm(qp, start, d, s, first, chk):
+        best, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
+        return then(best, lambda: ipm(qp, start))
+
+    def rounds_path(qp, start):
+        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
+        return then(first, lambda: rounds_then_ipm(qp, start, d, s, first, chk))
+
+    def kernel_then_ipm(qp, start):
+        return then(_native_qp.solve(qp, tol), lambda: ipm(qp, start))
 
     @jax.custom_batching.custom_vmap
-    def run(qp, warm):
-        if not _native_qp.usable(qp) or qp.g.shape[0] > COLD_MAX_N:
-            return rounds_path(qp, warm)
+    def run(qp, start):
+        if cold and not small:
+            return ipm(qp, start)
+        if not _native_qp.usable(qp) or not small:
+            return rounds_path(qp, start)
         if cold:
-            return lax.platform_dependent(qp, warm, cpu=kernel_then_ipm, default=rounds_path)
+            return lax.platform_dependent(qp, start, cpu=kernel_then_ipm, default=rounds_path)
         # Warm: the warm start's own round first (most stop there); then, on a CPU, the kernel.
-        d, s, first, chk = _active_set_iter.first_round(qp, warm[1], warm[2], tol)
-        tail = lambda qp, warm: rounds_then_ipm(qp, warm, d, s, first, chk)  # noqa: E731
+        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
+        tail = lambda qp, start: rounds_then_ipm(qp, start, d, s, first, chk)  # noqa: E731
         later = lambda: lax.platform_dependent(  # noqa: E731
-            qp, warm, cpu=kernel_then_ipm, default=tail
+            qp, start, cpu=kernel_then_ipm, default=tail
         )
-        return lax.cond(first.ok, lambda: fast(first), later)
+        return then(first, later)
 
     @run.def_vmap
-    def _run_batched(axis_size, in_batched, qp, warm):
+    def _run_batched(axis_size, in_batched, qp, start):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        out = jax.vmap(ipm, in_axes=in_axes)(qp, warm)
+        out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
-    return run(qp, warm)
-
-
-def _solve_ipm(qp: QP, warm, max_iter: int, tol: float) -> _Result:
-    """The interior point method on the equilibrated ``qp`` (huge bounds dropped, no
-    gradients); ``warm`` is ``None`` or ``(z, y, y_box)`` in the units of ``qp``."""
-    m = qp.C.shape[0]
-    data, sc = _scaling.equilibrate(qp)
-    if warm is not None:
-        z0, y0, yb0 = _scaling.scale_warm(sc, *warm)
-        warm = (z0, jnp.concatenate([y0, yb0]))
-    st = _ipm.solve(_ipm.setup(data), warm, max_iter, tol)
-    status = jnp.where(st.status == _ipm.RUNNING, QPStatus.MAX_ITER, st.status)
-    z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
-    p_res, d_res = _residuals(qp, z, y_row, y_box)
-    return _Result(
-        z, y_row, y_box, status.astype(jnp.int32), st.iterations, p_res, d_res,
-        st.act[0], st.act[1],
-    )  # fmt: skip
-
-
-def _residuals(qp: QP, z, y, y_box):
-    """Inf-norm primal violation and dual residual of ``(z, y, y_box)`` in the given units."""
-    qp, z, y, y_box = jax.tree.map(lax.stop_gradient, (qp, z, y, y_box))
-    Cz = qp.C @ z
-    viol = jnp.concatenate([qp.l - Cz, Cz - qp.u, qp.lb - z, z - qp.ub])
-    r_d = 0.5 * (qp.H + qp.H.T) @ z + qp.g + qp.C.T @ y + y_box
-    return jnp.max(viol, initial=0.0), jnp.max(jnp.abs(r_d))
+    return run(qp, start)
