@@ -7,14 +7,20 @@ time by ``setup.py``) do the same work in one call each:
 * ``condense``: the condensed QP of an LQ OCP, from the same recursions as the JAX version
   (`jaxmpc.ocp.condense` uses it on the CPU; tangents come from the JAX version);
 * ``dual_active_set``: a Goldfarb-Idnani dual active-set solve of a strictly convex QP
-  (`jaxmpc.solve_qp` uses it on the CPU, unbatched, and accepts its answer only after the
-  same exact KKT check as its active-set rounds).
+  (`jaxmpc.solve_qp` uses it on the CPU, unbatched, and accepts its answer only where it
+  passes the one acceptance test of every method).
 
 Both are used only through `jax.lax.platform_dependent` (other platforms lower the JAX version)
 and only where the library was built (`available()`); float32 and float64 each have their own
 kernel. Set ``JAXMPC_NATIVE=0`` to turn them off (the pure-JAX path, e.g. to compare).
+`status()` tells whether they are built, loaded and on, and otherwise why not (a library that
+failed to build or to load is a warning, never an error).
+
+The kernel's answer is judged by the acceptance test of `jaxmpc.solve_qp` in C++
+(``src/qp_check.h``, the formulas of ``jaxmpc.solvers._acceptance.accept``); its ``status``
+output is a `jaxmpc.QPStatus` code, SOLVED only where that test passed (``src/qp_status.h``).
 """
 
-from ._library import available, target
+from ._library import NativeStatus, available, status, target
 
-__all__ = ["available", "target"]
+__all__ = ["NativeStatus", "available", "status", "target"]

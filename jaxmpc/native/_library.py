@@ -1,9 +1,19 @@
-"""Loading the compiled kernels (`_kernels*.so`) and registering them with XLA, once."""
+"""Loading the compiled kernels (`_kernels*.so`) and registering them with XLA, once.
+
+A library that is missing, truncated, built for another architecture or lacking a symbol is
+not an error: `available()` is False (one warning names the reason) and jaxmpc runs on its
+pure-JAX path. `status()` says which case holds. ``JAXMPC_NATIVE=0`` turns the kernels off;
+``JAXMPC_NATIVE_LIBRARY=path`` loads that file instead of the built one (for tests).
+"""
+
+from __future__ import annotations
 
 import ctypes
-import functools
 import importlib.util
 import os
+import threading
+import warnings
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -11,22 +21,85 @@ import numpy as np
 _KERNELS = ("condense", "dual_active_set")
 _DTYPES = {np.dtype(np.float32): "f32", np.dtype(np.float64): "f64"}
 
+_lock = threading.Lock()
+_state: NativeStatus | None = None
+# How many times each FFI target was registered with XLA (tests: once each, whatever the
+# number of threads asking).
+registrations: dict[str, int] = {}
 
-@functools.cache
+
+class NativeStatus(NamedTuple):
+    """Where the native kernels stand (`jaxmpc.native.status()`).
+
+    Attributes:
+      built: a compiled library exists (the built one, or ``JAXMPC_NATIVE_LIBRARY``'s file).
+      loaded: it was loaded and every kernel registered with XLA.
+      enabled: ``JAXMPC_NATIVE`` is not ``0``.
+      path: the library's file (None where none was found).
+      reason: why the kernels are not in use (empty where they are).
+    """
+
+    built: bool
+    loaded: bool
+    enabled: bool
+    path: str | None
+    reason: str
+
+
+def _library_path() -> str | None:
+    override = os.environ.get("JAXMPC_NATIVE_LIBRARY")
+    if override:
+        return override if os.path.isfile(override) else None
+    try:
+        spec = importlib.util.find_spec("jaxmpc.native._kernels")
+    except (ImportError, ValueError):
+        return None
+    return None if spec is None or spec.origin is None else spec.origin
+
+
+def _load() -> NativeStatus:
+    enabled = os.environ.get("JAXMPC_NATIVE", "1") != "0"
+    path = _library_path()
+    if not enabled:
+        return NativeStatus(path is not None, False, False, path, "JAXMPC_NATIVE=0")
+    if path is None:
+        where = os.environ.get("JAXMPC_NATIVE_LIBRARY")
+        reason = f"{where} does not exist" if where else "not built (no _kernels library)"
+        return NativeStatus(False, False, True, None, reason)
+    try:
+        library = ctypes.CDLL(path)
+        symbols = {
+            f"jaxmpc_{k}_{s}": getattr(library, f"jaxmpc_{k}_{s}")
+            for k in _KERNELS
+            for s in _DTYPES.values()
+        }
+    except (OSError, AttributeError) as error:
+        reason = f"could not load {path}: {type(error).__name__}: {error}"
+        warnings.warn(
+            f"jaxmpc.native: {reason}; using the pure-JAX path", RuntimeWarning, stacklevel=3
+        )
+        return NativeStatus(True, False, True, path, reason)
+    for name, symbol in symbols.items():
+        jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(symbol), platform="cpu")
+        registrations[name] = registrations.get(name, 0) + 1
+    return NativeStatus(True, True, True, path, "")
+
+
+def status() -> NativeStatus:
+    """Whether the kernels are built, loaded and on, their file, and why not (loads them on
+    the first call; thread-safe, each kernel is registered once)."""
+    global _state
+    state = _state
+    if state is None:
+        with _lock:
+            if _state is None:
+                _state = _load()
+            state = _state
+    return state
+
+
 def _registered() -> bool:
-    if os.environ.get("JAXMPC_NATIVE", "1") == "0":
-        return False
-    spec = importlib.util.find_spec("jaxmpc.native._kernels")
-    if spec is None or spec.origin is None:
-        return False
-    library = ctypes.CDLL(spec.origin)
-    for kernel in _KERNELS:
-        for suffix in _DTYPES.values():
-            name = f"jaxmpc_{kernel}_{suffix}"
-            jax.ffi.register_ffi_target(
-                name, jax.ffi.pycapsule(getattr(library, name)), platform="cpu"
-            )
-    return True
+    return status().loaded
 
 
 def available(dtype=np.float64) -> bool:
@@ -38,3 +111,11 @@ def available(dtype=np.float64) -> bool:
 def target(kernel: str, dtype) -> str:
     """The registered FFI target of `kernel` for `dtype`."""
     return f"jaxmpc_{kernel}_{_DTYPES[np.dtype(dtype)]}"
+
+
+def _reset_for_tests() -> None:
+    """Forget the loaded state (the next `status()` loads again; XLA keeps what it has)."""
+    global _state
+    with _lock:
+        _state = None
+        registrations.clear()

@@ -10,7 +10,8 @@
 // Shapes (row-major, any leading batch dimensions shared by every operand): A (N, nx, nx),
 // B (N, nx, nu), c (N, nx), x0 (nx), Q, P (nx, nx), R (nu, nu), x_ref (N + 1, nx),
 // u_ref (N, nu), x_lower, x_upper (N, nx); results H (n, n), g (n), C (N r, n), l, u (N r)
-// with n = N nu and r = len(state_rows). Q, R, P are symmetrized here.
+// with n = N nu and r = len(state_rows). Q, R, P are symmetrized here. Any dimension may be 0
+// (no division by one: nu = 0 gives the empty QP's H, g, C and the state rows' l, u).
 
 #include <cstdint>
 #include <vector>
@@ -40,7 +41,7 @@ void condense_one(int64_t N, int64_t nx, int64_t nu, const T* A, const T* B, con
   // X_free (N, nx).
   std::vector<T> X(N * nx);
   for (int64_t k = 0; k < N; ++k) {
-    const T* prev = k == 0 ? x0 : &X[(k - 1) * nx];
+    const T* prev = k == 0 ? x0 : X.data() + (k - 1) * nx;
     const T* Ak = A + k * xx;
     for (int64_t i = 0; i < nx; ++i) {
       T s = c[k * nx + i];
@@ -52,7 +53,7 @@ void condense_one(int64_t N, int64_t nx, int64_t nu, const T* A, const T* B, con
   std::vector<T> Pt(xx), Pn(xx), tmp(xx), PtB(N * xu), lam(nx), lam_next(nx);
   for (int64_t j = N - 1; j >= 0; --j) {
     const T* Wj = W(j);
-    const T* dxr = &x_ref[(j + 1) * nx];
+    const T* dxr = x_ref + (j + 1) * nx;
     for (int64_t i = 0; i < nx; ++i) {
       T s = 0;
       for (int64_t q = 0; q < nx; ++q) s += Wj[i * nx + q] * (X[j * nx + q] - dxr[q]);
@@ -105,43 +106,43 @@ void condense_one(int64_t N, int64_t nx, int64_t nu, const T* A, const T* B, con
     const int64_t len = k * nu;  // columns of S_{k-1}
     const T* Ak = A + k * xx;
     for (int64_t i = 0; i < nx; ++i) {
-      T* __restrict out = &Sk[i * n];
+      T* __restrict out = Sk.data() + i * n;
       for (int64_t e = 0; e < len; ++e) out[e] = 0;
       for (int64_t q = 0; q < nx; ++q) {
         const T f = Ak[i * nx + q];
-        const T* __restrict in = &Sprev[q * n];
+        const T* __restrict in = Sprev.data() + q * n;
         for (int64_t e = 0; e < len; ++e) out[e] += f * in[e];
       }
       for (int64_t a = 0; a < nu; ++a) out[len + a] = B[k * xu + i * nu + a];
     }
     const int64_t width = len + nu;
     for (int64_t ii = 0; ii < r; ++ii) {
-      T* __restrict Crow = &C[(k * r + ii) * n];
-      const T* __restrict src = &Sk[rows[ii] * n];
+      T* __restrict Crow = C + (k * r + ii) * n;
+      const T* __restrict src = Sk.data() + rows[ii] * n;
       for (int64_t e = 0; e < width; ++e) Crow[e] = src[e];
       for (int64_t e = width; e < n; ++e) Crow[e] = T(0);
     }
-    const T* PB = &PtB[k * xu];
+    const T* PB = PtB.data() + k * xu;
     for (int64_t b = 0; b < nu; ++b) {
-      T* __restrict Hrow = &H[(k * nu + b) * n];
+      T* __restrict Hrow = H + (k * nu + b) * n;
       for (int64_t e = 0; e < width; ++e) Hrow[e] = 0;
       for (int64_t q = 0; q < nx; ++q) {
         const T f = T(2) * PB[q * nu + b];
-        const T* __restrict in = &Sk[q * n];
+        const T* __restrict in = Sk.data() + q * n;
         for (int64_t e = 0; e < width; ++e) Hrow[e] += f * in[e];
       }
     }
     Sk.swap(Sprev);
   }
   // The strict upper triangle (block columns beyond each block row) by symmetry.
-  for (int64_t i = 0; i < n; ++i)
+  for (int64_t i = 0; i < n; ++i)  // n > 0 here: nu > 0
     for (int64_t j = (i / nu + 1) * nu; j < n; ++j) H[i * n + j] = H[j * n + i];
   // Diagonal blocks: symmetrized (they are only up to rounding), plus 2 R.
   for (int64_t i = 0; i < N; ++i)
     for (int64_t a = 0; a < nu; ++a)
       for (int64_t b = a; b < nu; ++b) {
-        T* hab = &H[(i * nu + a) * n + i * nu + b];
-        T* hba = &H[(i * nu + b) * n + i * nu + a];
+        T* hab = H + (i * nu + a) * n + i * nu + b;
+        T* hba = H + (i * nu + b) * n + i * nu + a;
         const T v = T(0.5) * (*hab + *hba) + T(2) * R[a * nu + b];
         *hab = v;
         *hba = v;
@@ -171,7 +172,10 @@ ffi::Error condense_impl(ffi::Buffer<DT> A, ffi::Buffer<DT> B, ffi::Buffer<DT> c
   for (int64_t x : rows)
     if (x < 0 || x >= nx) return ffi::Error::InvalidArgument("condense: state row out of range");
   const int64_t n = N * nu;
-  const int64_t batch = static_cast<int64_t>(B.element_count()) / (N * nx * nu);
+  // The batch from the leading dimensions, never element_count / (N nx nu): any of N, nx, nu
+  // may be 0 (nu = 0: an empty QP, H (0, 0), g (0,), C (N r, 0), and l, u of the state rows).
+  int64_t batch = 1;
+  for (int64_t k = 0; k + 3 < rank; ++k) batch *= dims[k];
   for (int64_t s = 0; s < batch; ++s)
     condense_one(N, nx, nu, A.typed_data() + s * N * nx * nx, B.typed_data() + s * N * nx * nu,
                  c.typed_data() + s * N * nx, x0.typed_data() + s * nx,

@@ -1,0 +1,82 @@
+// The XLA FFI handlers of the dual active-set kernel (dual_active_set.h): unpack the buffers,
+// run one Solver per problem of the batch, write the outputs. No algorithm here.
+//
+// Arguments H (..., n, n), g (..., n), C (..., m, n), lo, hi (..., p) with p = m + n (the rows
+// of [C; I]); attributes tol (floored in the kernel) and max_iter. Results z (..., n), y, act_lo,
+// act_hi (..., p), residuals (..., 3) = (accepted 1/0, primal residual, dual residual) of the
+// acceptance test (qp_check.h), status (...) a jaxmpc.QPStatus code (qp_status.h) and
+// iterations (...).
+
+#include <cstdint>
+
+#include "dual_active_set.h"
+#include "qp_status.h"
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+template <ffi::DataType DT>
+ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C,
+                                ffi::Buffer<DT> lo, ffi::Buffer<DT> hi, double tol,
+                                int64_t max_iter, ffi::ResultBuffer<DT> z,
+                                ffi::ResultBuffer<DT> y, ffi::ResultBuffer<DT> act_lo,
+                                ffi::ResultBuffer<DT> act_hi,
+                                ffi::ResultBuffer<DT> residuals,
+                                ffi::ResultBuffer<ffi::S32> status,
+                                ffi::ResultBuffer<ffi::S32> iterations) {
+  using T = ffi::NativeType<DT>;
+  auto gd = g.dimensions();
+  auto cd = C.dimensions();
+  if (gd.size() < 1 || cd.size() < 2)
+    return ffi::Error::InvalidArgument("dual_active_set: g must have rank >= 1, C >= 2");
+  const int64_t n = gd[gd.size() - 1], m = cd[cd.size() - 2], p = m + n;
+  // The batch from the leading dimensions (not element_count / n: n may be 0).
+  int64_t batch = 1;
+  for (size_t k = 0; k + 1 < gd.size(); ++k) batch *= gd[k];
+  for (int64_t b = 0; b < batch; ++b) {
+    static thread_local jaxmpc::Solver<T> s;
+    s.reset(n, m, H.typed_data() + b * n * n, g.typed_data() + b * n, C.typed_data() + b * m * n,
+            lo.typed_data() + b * p, hi.typed_data() + b * p);
+    int64_t its = 0;
+    const jaxmpc::Exit exit = s.solve(static_cast<T>(tol), max_iter, &its);
+    T* yb = y->typed_data() + b * p;
+    T* res = residuals->typed_data() + b * 3;
+    s.outputs(z->typed_data() + b * n, yb, act_lo->typed_data() + b * p,
+              act_hi->typed_data() + b * p);
+    const jaxmpc::Verdict<T> v = s.verdict(static_cast<T>(tol), yb);
+    res[0] = v.ok ? T(1) : T(0);
+    res[1] = v.primal_residual;
+    res[2] = v.dual_residual;
+    status->typed_data()[b] = jaxmpc::qp_status(exit, v.ok);
+    iterations->typed_data()[b] = static_cast<int32_t>(its);
+  }
+  return ffi::Error::Success();
+}
+
+template <ffi::DataType DT>
+constexpr auto dual_active_set_binding() {
+  return ffi::Ffi::Bind()
+      .template Arg<ffi::Buffer<DT>>()  // H (n, n)
+      .template Arg<ffi::Buffer<DT>>()  // g (n,)
+      .template Arg<ffi::Buffer<DT>>()  // C (m, n)
+      .template Arg<ffi::Buffer<DT>>()  // lo (p,)
+      .template Arg<ffi::Buffer<DT>>()  // hi (p,)
+      .template Attr<double>("tol")
+      .template Attr<int64_t>("max_iter")
+      .template Ret<ffi::Buffer<DT>>()  // z (n,)
+      .template Ret<ffi::Buffer<DT>>()  // y (p,)
+      .template Ret<ffi::Buffer<DT>>()  // act_lo (p,)
+      .template Ret<ffi::Buffer<DT>>()  // act_hi (p,)
+      .template Ret<ffi::Buffer<DT>>()  // (ok, primal residual, dual residual) (3,)
+      .template Ret<ffi::Buffer<ffi::S32>>()  // status (): jaxmpc.QPStatus
+      .template Ret<ffi::Buffer<ffi::S32>>();  // iterations ()
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_dual_active_set_f64, dual_active_set_impl<ffi::F64>,
+                              dual_active_set_binding<ffi::F64>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_dual_active_set_f32, dual_active_set_impl<ffi::F32>,
+                              dual_active_set_binding<ffi::F32>());
