@@ -15,11 +15,16 @@ import sys
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
-SOURCES = ["jaxmpc/native/src/condense.cc", "jaxmpc/native/src/dual_active_set_ffi.cc"]
+SOURCES = [
+    "jaxmpc/native/src/condense.cc",
+    "jaxmpc/native/src/dual_active_set_ffi.cc",
+    "jaxmpc/native/src/thread_pool.cc",
+]
 HEADERS = [
     "jaxmpc/native/src/dual_active_set.h",
     "jaxmpc/native/src/qp_check.h",
     "jaxmpc/native/src/qp_status.h",
+    "jaxmpc/native/src/thread_pool.h",
 ]
 
 
@@ -41,10 +46,11 @@ class BuildNative(build_ext):
     def build_extensions(self):
         compiler = self.compiler.compiler_type  # "unix" (GCC/Clang), "msvc", "mingw32", ...
         if compiler == "msvc":
-            flags = ["/O2", "/std:c++17", "/EHsc"]
+            flags, link = ["/O2", "/std:c++17", "/EHsc"], []
         else:
             flags = ["-std=c++17", "-O3", *_march_flags(), "-fopenmp-simd", "-ffp-contract=fast"]
-            flags.append("-w")
+            flags += ["-pthread", "-w"]
+            link = ["-pthread"]  # std::thread (src/thread_pool.cc)
         try:
             import jax.ffi  # the build environment's jax (pyproject's build-system requires)
 
@@ -55,6 +61,7 @@ class BuildNative(build_ext):
         for ext in self.extensions:
             ext.include_dirs.append(include)
             ext.extra_compile_args = list(flags)
+            ext.extra_link_args = list(link)
             ext.depends = list(HEADERS)
         super().build_extensions()
 

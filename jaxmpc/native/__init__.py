@@ -16,11 +16,18 @@ kernel. Set ``JAXMPC_NATIVE=0`` to turn them off (the pure-JAX path, e.g. to com
 `status()` tells whether they are built, loaded and on, and otherwise why not (a library that
 failed to build or to load is a warning, never an error).
 
+Under `jax.vmap` a kernel gets the whole batch in one call and spreads it over a pool of
+threads (``src/thread_pool.h``): `threads()` of them, the calling one included, by default
+one per CPU of the process's affinity mask; ``JAXMPC_NATIVE_THREADS=n`` or `set_threads(n)`
+changes that (``set_threads(None)``: back to the default). Each problem is solved on its own,
+with its thread's workspace, so the results are the same, bit for bit, for any number of
+threads.
+
 The kernel's answer is judged by the acceptance test of `jaxmpc.solve_qp` in C++
 (``src/qp_check.h``, the formulas of ``jaxmpc.solvers._acceptance.accept``); its ``status``
 output is a `jaxmpc.QPStatus` code, SOLVED only where that test passed (``src/qp_status.h``).
 """
 
-from ._library import NativeStatus, available, status, target
+from ._library import NativeStatus, available, set_threads, status, target, threads
 
-__all__ = ["NativeStatus", "available", "status", "target"]
+__all__ = ["NativeStatus", "available", "set_threads", "status", "target", "threads"]

@@ -4,6 +4,9 @@ A library that is missing, truncated, built for another architecture or lacking 
 not an error: `available()` is False (one warning names the reason) and jaxmpc runs on its
 pure-JAX path. `status()` says which case holds. ``JAXMPC_NATIVE=0`` turns the kernels off;
 ``JAXMPC_NATIVE_LIBRARY=path`` loads that file instead of the built one (for tests).
+
+`threads()` and `set_threads()` read and set the size of the kernels' thread pool (through the
+library's ``jaxmpc_native_get_threads`` / ``jaxmpc_native_set_threads``, ``src/thread_pool.h``).
 """
 
 from __future__ import annotations
@@ -19,10 +22,14 @@ import jax
 import numpy as np
 
 _KERNELS = ("condense", "dual_active_set")
+# The thread pool's C functions (src/thread_pool.h): not FFI targets, never registered.
+_POOL_SYMBOLS = ("jaxmpc_native_get_threads", "jaxmpc_native_set_threads")
 _DTYPES = {np.dtype(np.float32): "f32", np.dtype(np.float64): "f64"}
 
 _lock = threading.Lock()
 _state: NativeStatus | None = None
+# The loaded library's thread-pool functions (get, set), where it loaded.
+_pool: tuple | None = None
 # How many times each FFI target was registered with XLA (tests: once each, whatever the
 # number of threads asking).
 registrations: dict[str, int] = {}
@@ -58,6 +65,7 @@ def _library_path() -> str | None:
 
 
 def _load() -> NativeStatus:
+    global _pool
     enabled = os.environ.get("JAXMPC_NATIVE", "1") != "0"
     path = _library_path()
     if not enabled:
@@ -73,6 +81,7 @@ def _load() -> NativeStatus:
             for k in _KERNELS
             for s in _DTYPES.values()
         }
+        get, set_ = (getattr(library, name) for name in _POOL_SYMBOLS)
     except (OSError, AttributeError) as error:
         reason = f"could not load {path}: {type(error).__name__}: {error}"
         warnings.warn(
@@ -82,6 +91,9 @@ def _load() -> NativeStatus:
     for name, symbol in symbols.items():
         jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(symbol), platform="cpu")
         registrations[name] = registrations.get(name, 0) + 1
+    get.argtypes, get.restype = [], ctypes.c_int
+    set_.argtypes, set_.restype = [ctypes.c_int], ctypes.c_int
+    _pool = (get, set_)
     return NativeStatus(True, True, True, path, "")
 
 
@@ -111,6 +123,39 @@ def available(dtype=np.float64) -> bool:
 def target(kernel: str, dtype) -> str:
     """The registered FFI target of `kernel` for `dtype`."""
     return f"jaxmpc_{kernel}_{_DTYPES[np.dtype(dtype)]}"
+
+
+def threads() -> int:
+    """The number of threads that share a batch of the native kernels (the calling thread
+    included; under `jax.vmap` each problem of the batch is solved independently, so results
+    do not depend on it). By default the CPUs of the process's affinity mask
+    (``len(os.sched_getaffinity(0))`` on Linux), or ``JAXMPC_NATIVE_THREADS`` where that is an
+    integer >= 1 (read once, at the first use); `set_threads` changes it. 0 where the kernels
+    are not available."""
+    if not _registered() or _pool is None:
+        return 0
+    return int(_pool[0]())
+
+
+def set_threads(n: int | None) -> None:
+    """Sets the number of threads of the native kernels' pool (`threads`) to ``n >= 1``, or
+    back to the default for ``None``. Takes effect for the next kernel call, also in programs
+    already compiled; 1 runs every batch on the calling thread.
+
+    Raises:
+      ValueError: ``n`` is not None and below 1 (or beyond a C int).
+      TypeError: ``n`` is not an integer.
+      RuntimeError: the kernels are not available (`status().reason` says why).
+    """
+    if n is not None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+            raise TypeError(f"set_threads: n must be an int or None, not {type(n).__name__}")
+        n = int(n)
+        if not 1 <= n <= 2**31 - 1:
+            raise ValueError(f"set_threads: n must be >= 1 (or None for the default), got {n}")
+    if not _registered() or _pool is None:
+        raise RuntimeError(f"jaxmpc.native is not available: {status().reason}")
+    _pool[1](0 if n is None else n)
 
 
 def _reset_for_tests() -> None:

@@ -16,11 +16,15 @@
 #include <cstdint>
 #include <vector>
 
+#include "thread_pool.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
 
 namespace {
+
+// The fewest problems a task of the thread pool takes (thread_pool.h).
+constexpr int64_t kMinChunk = 4;
 
 template <typename T>
 void condense_one(int64_t N, int64_t nx, int64_t nu, const T* A, const T* B, const T* c,
@@ -176,16 +180,21 @@ ffi::Error condense_impl(ffi::Buffer<DT> A, ffi::Buffer<DT> B, ffi::Buffer<DT> c
   // may be 0 (nu = 0: an empty QP, H (0, 0), g (0,), C (N r, 0), and l, u of the state rows).
   int64_t batch = 1;
   for (int64_t k = 0; k + 3 < rank; ++k) batch *= dims[k];
-  for (int64_t s = 0; s < batch; ++s)
-    condense_one(N, nx, nu, A.typed_data() + s * N * nx * nx, B.typed_data() + s * N * nx * nu,
-                 c.typed_data() + s * N * nx, x0.typed_data() + s * nx,
-                 Q.typed_data() + s * nx * nx, R.typed_data() + s * nu * nu,
-                 P.typed_data() + s * nx * nx, x_ref.typed_data() + s * (N + 1) * nx,
-                 u_ref.typed_data() + s * N * nu, x_lower.typed_data() + s * N * nx,
-                 x_upper.typed_data() + s * N * nx, rows.begin(), r,
-                 H->typed_data() + s * n * n, g->typed_data() + s * n,
-                 C->typed_data() + s * N * r * n, l->typed_data() + s * N * r,
-                 u->typed_data() + s * N * r);
+  // Problems independent of each other (the batch spread over the threads of thread_pool.h).
+  auto condense_range = [&](int64_t begin, int64_t end) {
+    for (int64_t s = begin; s < end; ++s)
+      condense_one(N, nx, nu, A.typed_data() + s * N * nx * nx, B.typed_data() + s * N * nx * nu,
+                   c.typed_data() + s * N * nx, x0.typed_data() + s * nx,
+                   Q.typed_data() + s * nx * nx, R.typed_data() + s * nu * nu,
+                   P.typed_data() + s * nx * nx, x_ref.typed_data() + s * (N + 1) * nx,
+                   u_ref.typed_data() + s * N * nu, x_lower.typed_data() + s * N * nx,
+                   x_upper.typed_data() + s * N * nx, rows.begin(), r,
+                   H->typed_data() + s * n * n, g->typed_data() + s * n,
+                   C->typed_data() + s * N * r * n, l->typed_data() + s * N * r,
+                   u->typed_data() + s * N * r);
+  };
+  if (!jaxmpc::parallel_for(batch, kMinChunk, condense_range))
+    return ffi::Error::Internal("condense: out of memory");
   return ffi::Error::Success();
 }
 

@@ -1,5 +1,6 @@
 // The XLA FFI handlers of the dual active-set kernel (dual_active_set.h): unpack the buffers,
-// run one Solver per problem of the batch, write the outputs. No algorithm here.
+// run one Solver per problem of the batch (the batch spread over the threads of
+// thread_pool.h), write the outputs. No algorithm here.
 //
 // Arguments H (..., n, n), g (..., n), C (..., m, n), lo, hi (..., p) with p = m + n (the rows
 // of [C; I]); attributes tol (floored in the kernel) and max_iter. Results z (..., n), y, act_lo,
@@ -11,11 +12,15 @@
 
 #include "dual_active_set.h"
 #include "qp_status.h"
+#include "thread_pool.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
 
 namespace {
+
+// The fewest problems a task of the thread pool takes (thread_pool.h).
+constexpr int64_t kMinChunk = 4;
 
 template <ffi::DataType DT>
 ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C,
@@ -35,23 +40,30 @@ ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffe
   // The batch from the leading dimensions (not element_count / n: n may be 0).
   int64_t batch = 1;
   for (size_t k = 0; k + 1 < gd.size(); ++k) batch *= gd[k];
-  for (int64_t b = 0; b < batch; ++b) {
+  // Problems independent of each other, each solved by its thread's own Solver (a workspace
+  // only: the results do not depend on which thread solves which problem, nor on the number
+  // of threads).
+  auto solve = [&](int64_t begin, int64_t end) {
     static thread_local jaxmpc::Solver<T> s;
-    s.reset(n, m, H.typed_data() + b * n * n, g.typed_data() + b * n, C.typed_data() + b * m * n,
-            lo.typed_data() + b * p, hi.typed_data() + b * p);
-    int64_t its = 0;
-    const jaxmpc::Exit exit = s.solve(static_cast<T>(tol), max_iter, &its);
-    T* yb = y->typed_data() + b * p;
-    T* res = residuals->typed_data() + b * 3;
-    s.outputs(z->typed_data() + b * n, yb, act_lo->typed_data() + b * p,
-              act_hi->typed_data() + b * p);
-    const jaxmpc::Verdict<T> v = s.verdict(static_cast<T>(tol), yb);
-    res[0] = v.ok ? T(1) : T(0);
-    res[1] = v.primal_residual;
-    res[2] = v.dual_residual;
-    status->typed_data()[b] = jaxmpc::qp_status(exit, v.ok);
-    iterations->typed_data()[b] = static_cast<int32_t>(its);
-  }
+    for (int64_t b = begin; b < end; ++b) {
+      s.reset(n, m, H.typed_data() + b * n * n, g.typed_data() + b * n,
+              C.typed_data() + b * m * n, lo.typed_data() + b * p, hi.typed_data() + b * p);
+      int64_t its = 0;
+      const jaxmpc::Exit exit = s.solve(static_cast<T>(tol), max_iter, &its);
+      T* yb = y->typed_data() + b * p;
+      T* res = residuals->typed_data() + b * 3;
+      s.outputs(z->typed_data() + b * n, yb, act_lo->typed_data() + b * p,
+                act_hi->typed_data() + b * p);
+      const jaxmpc::Verdict<T> v = s.verdict(static_cast<T>(tol), yb);
+      res[0] = v.ok ? T(1) : T(0);
+      res[1] = v.primal_residual;
+      res[2] = v.dual_residual;
+      status->typed_data()[b] = jaxmpc::qp_status(exit, v.ok);
+      iterations->typed_data()[b] = static_cast<int32_t>(its);
+    }
+  };
+  if (!jaxmpc::parallel_for(batch, kMinChunk, solve))
+    return ffi::Error::Internal("dual_active_set: a solve failed (out of memory?)");
   return ffi::Error::Success();
 }
 
