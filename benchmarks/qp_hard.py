@@ -4,7 +4,9 @@ Run from the repo root: ``python benchmarks/qp_hard.py --quick``. Writes
 benchmarks/results/qp_hard.json and qp_hard.md (machine and versions included). For each kind
 of instance and each dtype: how many came back with each status, how many got the expected
 one, and the worst relative objective gap ``|f - f_ref| / max(1, |f_ref|)`` against Clarabel
-(tol 1e-9) on the feasible ones. One ``jit(vmap(solve_qp))`` per dtype; timings are per batch.
+(tol 1e-9) on the feasible ones, and the interior point iterations against Clarabel's (per
+instance; the largest ratio). One ``jit(vmap(solve_qp(method="ipm")))`` per dtype (under vmap
+``"auto"`` runs the same method); timings are per batch.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def run(seeds, per_kind: int, dtype) -> tuple[list[dict], dict]:
     cases = [c for s in seeds for c in hard_qps(seed=s, per_kind=per_kind)]
     refs = [clarabel_reference(*(c[k] for k in KEYS)) for _, _, c in cases]
     qp = QP(*(jnp.asarray(np.stack([c[k] for _, _, c in cases]), dtype) for k in KEYS))
-    f = jax.jit(jax.vmap(solve_qp))
+    f = jax.jit(jax.vmap(lambda q: solve_qp(q, method="ipm")))
     t0 = time.perf_counter()
     sol = jax.block_until_ready(f(qp))
     compile_s = time.perf_counter() - t0
@@ -78,6 +80,8 @@ def run(seeds, per_kind: int, dtype) -> tuple[list[dict], dict]:
                 status_counts=dict(counts),
                 max_rel_objective_gap=float(max(gaps)) if gaps else None,
                 max_iterations=int(iters[idx].max()),
+                clarabel_max_iterations=int(max(refs[i][3] for i in idx)),
+                max_iteration_ratio=float(max(iters[i] / max(refs[i][3], 1) for i in idx)),
             )
         )
     timing = dict(dtype=name, batch=len(cases), compile_s=compile_s, run_s=run_s)
@@ -97,13 +101,15 @@ def write(rows, timings, info, out):
             f"{GAP_TOL['float64']:g} (float64) / {GAP_TOL['float32']:g} (float32) relative.\n\n"
         )
         f.write("| dtype | kind | expected | n | ok | statuses | max rel. objective gap | ")
-        f.write("max iters |\n|---|---|---|---|---|---|---|---|\n")
+        f.write("max iters | Clarabel max iters | max iters / Clarabel's |\n")
+        f.write("|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
             gap = r["max_rel_objective_gap"]
             counts = ", ".join(f"{k} {v}" for k, v in sorted(r["status_counts"].items()))
             f.write(
                 f"| {r['dtype']} | {r['kind']} | {r['expected']} | {r['instances']} | {r['ok']} | "
-                f"{counts} | {'-' if gap is None else f'{gap:.1e}'} | {r['max_iterations']} |\n"
+                f"{counts} | {'-' if gap is None else f'{gap:.1e}'} | {r['max_iterations']} | "
+                f"{r['clarabel_max_iterations']} | {r['max_iteration_ratio']:.2f} |\n"
             )
         f.write("\n| dtype | batch | compile s | run s (one vmapped batch) |\n|---|---|---|---|\n")
         for t in timings:

@@ -1,5 +1,14 @@
 """jaxmpc: robust tube-based, delay-free model predictive control in JAX.
 
+Quick start (the paper's arm, its reaching task, the smooth MPC, one closed loop)::
+
+    import jax, jaxmpc
+    task = jaxmpc.reaching_task(steps=300)
+    setup = jaxmpc.arm_setup(task.reference, eta_1=1e-3)
+    controller = jaxmpc.smooth_mpc(setup.spec, delay=3, tube="robust")
+    plant = jaxmpc.analytic_arm_plant(setup.spec.delta)
+    traj = jaxmpc.simulate(controller, plant, task.x0, jax.numpy.zeros((300, 5)), setup.params)
+
 One MPC tick flows one way, and this face lists the stages in that order: dynamics ->
 linearize -> bounds -> tube -> ocp (condense, QP) -> mpc -> controllers -> simulate. The
 paper's arm and its tasks (`jaxmpc.arm`), the plants (`jaxmpc.plants`), the experiments

@@ -31,7 +31,7 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     Row block `k` of the result is `sum_{j<=k} A[k] A[k-1] ... A[j+1] Y[j]`: the states of
     `x_k = A[k] x_{k-1} + Y[k]` (`x_{-1} = 0`) for every column at once. By platform
     (`lax.platform_dependent`, resolved when lowering): on a CPU the recursion as a `lax.scan`
-    (one small product per stage), elsewhere log-depth doubling (`_doubling_solve`: fewer,
+    (one small product per stage), elsewhere log-depth doubling (`doubling_solve`: fewer,
     larger kernels). On the 2-core CPU (`benchmarks/cpu_forms.py`) the scan took 25 us
     against 56 us for the doubling (N = 30, n = 5, c = 91, in a compiled loop) and the
     smooth-MPC loop 76 ms against 87 ms. On an NVIDIA H100 (`benchmarks/gpu_forms.py`,
@@ -39,7 +39,7 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     231-235 us by the scan, but a `vmap` batch of 1,024 535-699 us by the scan against
     898-1,243 us by doubling: the rule suits single solves; under `vmap` it does not see the
     batch size, so large GPU batches run the slower form (left as found)."""
-    return jax.lax.platform_dependent(A, Y, cpu=_scan_solve, default=_doubling_solve)
+    return jax.lax.platform_dependent(A, Y, cpu=scan_solve, default=doubling_solve)
 
 
 # float32 products at full precision: on a GPU the default would be TF32 (10-bit mantissa),
@@ -47,7 +47,7 @@ def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
 HIGHEST = jax.lax.Precision.HIGHEST
 
 
-def _scan_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
+def scan_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
     def stage(x, inputs):
         A_k, Y_k = inputs
         x = jnp.matmul(A_k, x, precision=precision) + Y_k
@@ -56,7 +56,7 @@ def _scan_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
     return jax.lax.scan(stage, jnp.zeros_like(Y[0]), (A, Y))[1]
 
 
-def _doubling_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
+def doubling_solve(A: jax.Array, Y: jax.Array, precision=HIGHEST) -> jax.Array:
     """`bidiagonal_solve` by doubling: `L` is nilpotent, so
     `(I - L)^{-1} = (I + L)(I + L^2)(I + L^4)...`: `ceil(log2 N)` doublings of two batched
     products each (`L^d` is block-subdiagonal at distance `d`, its blocks the products of `d`

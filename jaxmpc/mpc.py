@@ -44,6 +44,8 @@ OCPStatus = StatusCode(
     + [("QP_MAX_ITER", 1), ("INFEASIBLE", 2), ("UNBOUNDED", 3)],
     module=__name__,
 )
+"""The OCP's status codes (an `IntEnum` over `solvers.status.CODES`; `OCPStatus(s).remedy`):
+the QP's under their names, plus SQP_NOT_CONVERGED, TERMINAL_FAILED and TUBE_UNSETTLED."""
 OCPStatus.__doc__ = """The QP's statuses under their names (`solvers.status.QPStatus`) plus
 the SQP's and the tube's own; one vocabulary with remedies (`solvers.status.CODES`;
 `OCPStatus(s).remedy`). `QP_MAX_ITER`, `INFEASIBLE` and `UNBOUNDED` are the older names of

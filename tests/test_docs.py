@@ -132,8 +132,10 @@ def test_status_table_is_the_codes():
     assert len(rows) == len(OCPStatus)
     for (name, code, qp_name, remedy), status in zip(rows, OCPStatus, strict=True):
         assert (name, int(code)) == (status.name, int(status))
-        if int(code) < len(QPStatus):
+        if int(code) in {int(s) for s in QPStatus}:
             assert qp_name.strip("`") == QPStatus(int(code)).name
+        else:
+            assert not qp_name
         assert remedy.strip() == status.remedy
 
 

@@ -247,10 +247,11 @@ def test_bad_input():
 def test_status_vocabulary():
     """QPStatus and OCPStatus are views of the one table in solvers/status.py."""
     from jaxmpc import OCPStatus
-    from jaxmpc.solvers.status import CODES
+    from jaxmpc.solvers.status import CODES, QP_CODES
 
-    assert [(s.name, int(s)) for s in QPStatus] == [(CODES[k][0], k) for k in range(5)]
-    assert [int(s) for s in OCPStatus] == list(range(8))
+    assert [(s.name, int(s)) for s in QPStatus] == [(CODES[k][0], k) for k in QP_CODES]
+    assert [int(s) for s in OCPStatus] == sorted(CODES)
+    assert [s.name for s in OCPStatus] == [CODES[k][0] for k in sorted(CODES)]
     for s in OCPStatus:
         assert s.remedy == CODES[int(s)][1]
         assert (s.remedy == "") == (s == 0)

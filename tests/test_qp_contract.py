@@ -57,12 +57,13 @@ def farkas_ok(d, y):
     y = np.asarray(y, np.float64)
     A = np.vstack([d["C"], np.eye(N)])
     lo, hi = np.concatenate([d["l"], d["lb"]]), np.concatenate([d["u"], d["ub"]])
+    lo, hi = np.where(lo <= -1e20, -np.inf, lo), np.where(hi >= 1e20, np.inf, hi)
     yp, ym = np.maximum(y, 0), np.maximum(-y, 0)
     if np.any(yp[~np.isfinite(hi)] > 0) or np.any(ym[~np.isfinite(lo)] > 0):
         return False
     support = np.sum(np.where(yp > 0, hi, 0) * yp) - np.sum(np.where(ym > 0, lo, 0) * ym)
     r = A.T @ y
-    box = np.maximum(np.abs(d["lb"]), np.abs(d["ub"]))
+    box = np.maximum(np.abs(lo[M:]), np.abs(hi[M:]))
     boxed = np.isfinite(box)
     reach = np.sum(np.abs(r[boxed]) * box[boxed])
     open_ok = np.all(np.abs(r[~boxed]) <= 1e-6 * (np.abs(A).T @ np.abs(y))[~boxed])
@@ -251,9 +252,10 @@ def test_infeasibility_statuses_carry_certificates():
     infeasible=st.booleans(),
 )
 def test_property_against_clarabel(seed, row_exp, big, infeasible):
-    """Drawn problems (a scaled row, loose bounds, sometimes infeasible): Clarabel decides;
-    our `auto` and `ipm` answers are never SOLVED where Clarabel finds no solution, and every
-    SOLVED one is row-feasible and optimal."""
+    """Drawn problems (a scaled row, loose bounds, sometimes infeasible by construction: one
+    row asked to equal a level and to stay 2-3 below it): our `auto` and `ipm` answers are
+    never SOLVED where the problem is infeasible (Clarabel agrees where it converges), and
+    every SOLVED one is row-feasible and as good as Clarabel's where Clarabel solved."""
     d = base_problem(seed % 1000)
     r = 10.0**row_exp
     d["C"][2], d["l"][2], d["u"][2] = r * d["C"][2], r * d["l"][2], r * d["u"][2]
@@ -263,8 +265,41 @@ def test_property_against_clarabel(seed, row_exp, big, infeasible):
         d["C"][3] = d["C"][1]
         d["l"][1], d["u"][1] = d["l"][3] - 3.0, d["l"][3] - 2.0
     ref = clarabel_or_none(d)
+    assert not (infeasible and ref is not None), "Clarabel solved an infeasible problem"
     for method in ("auto", "ipm"):
         s = SOLVE[method](to_qp(d))
         status = check_answer(d, s, CHECK_TOL[np.float64], ref)
-        if ref is None:
+        if infeasible:
             assert status != QPStatus.SOLVED
+
+
+def test_certificate_tests_against_closed_form():
+    """`primal_certificate` and `dual_certificate` on closed-form rays: the ray of two
+    contradicting rows passes; scaled by -1, moved onto an open side, or with a support that
+    a feasible point could reach, it fails. The unbounded LP's ray passes; one that raises the
+    cost, or leaves a bound, fails."""
+    from jaxmpc.solvers import dual_certificate, primal_certificate
+
+    C = jnp.asarray([[1.0, 1.0], [1.0, 1.0]])
+    box = jnp.asarray([1.0, 1.0])
+    lo = jnp.concatenate([jnp.asarray([2.0, -jnp.inf]), -box])  # z1 + z2 >= 2 ...
+    hi = jnp.concatenate([jnp.asarray([jnp.inf, 1.0]), box])  # ... and <= 1
+    y = jnp.asarray([-1.0, 1.0, 0.0, 0.0])
+    assert bool(primal_certificate(C, lo, hi, y))
+    assert not bool(primal_certificate(C, lo, hi, -y))
+    assert not bool(primal_certificate(C, lo, hi.at[1].set(jnp.inf), y))  # open side
+    assert not bool(primal_certificate(C, lo.at[0].set(0.5), hi, y))  # now feasible
+    # Box rows only: z1 >= 2 is outside the box [-1, 1] -> y on the row and on the box.
+    lo2 = jnp.concatenate([jnp.asarray([2.0, -jnp.inf]), -box])
+    C2 = jnp.asarray([[1.0, 0.0], [0.0, 0.0]])
+    assert bool(primal_certificate(C2, lo2, hi, jnp.asarray([-1.0, 0.0, 1.0, 0.0])))
+    assert not bool(primal_certificate(C2, lo2.at[0].set(0.5), hi, jnp.asarray([-1.0, 0, 1, 0])))
+    H, g = jnp.zeros((2, 2)), jnp.asarray([-1.0, 0.0])
+    lo3 = jnp.asarray([-jnp.inf, -jnp.inf, 0.0, -1.0])
+    hi3 = jnp.asarray([jnp.inf, jnp.inf, jnp.inf, 1.0])
+    C3 = jnp.zeros((2, 2))
+    d = jnp.asarray([1.0, 0.0])
+    assert bool(dual_certificate(H, g, C3, lo3, hi3, d))
+    assert not bool(dual_certificate(H, -g, C3, lo3, hi3, d))  # the cost rises along d
+    assert not bool(dual_certificate(H, g, C3, lo3, hi3.at[2].set(5.0), d))  # leaves a bound
+    assert not bool(dual_certificate(jnp.eye(2), g, C3, lo3, hi3, d))  # curvature along d

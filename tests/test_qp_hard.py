@@ -128,6 +128,22 @@ def _degenerate(rng):
     return dict(H=H, g=g, C=C, l=l, u=u, lb=np.full(N, -2.0), ub=np.full(N, 2.0))
 
 
+def _lp_degenerate(rng):
+    """An LP at a degenerate vertex with redundant rows (the hard LP-like class of public QP
+    sets): half the rows are nonnegative combinations of the others, every row is active at
+    the optimum, only the first half carries multipliers."""
+    z0 = rng.uniform(-0.5, 0.5, N)
+    h = M // 2
+    C = np.zeros((M, N))
+    C[:h] = rng.normal(size=(h, N))
+    C[h:] = rng.uniform(0.0, 1.0, size=(M - h, h)) @ C[:h]
+    cz = C @ z0
+    y = np.concatenate([rng.uniform(0.1, 1.0, h), np.zeros(M - h)])
+    g = -C.T @ y
+    return dict(H=np.zeros((N, N)), g=g, C=C, l=np.full(M, -np.inf), u=cz,
+                lb=np.full(N, -2.0), ub=np.full(N, 2.0))  # fmt: skip
+
+
 def _mixed(rng):
     """An LP with dependent equality rows, one-sided rows written with 1e20, then scaled."""
     d, z0 = _base(rng, rank=0)
@@ -170,6 +186,7 @@ FEASIBLE = {
     "free_vars": _free,
     "huge_bounds": _huge,
     "degenerate": _degenerate,
+    "lp_degenerate": _lp_degenerate,
     "mixed": _mixed,
 }
 
@@ -186,7 +203,8 @@ def hard_qps(seed=0, per_kind=4):
 
 
 def clarabel_reference(H, g, C, l, u, lb, ub, tol=1e-9):
-    """Clarabel on the same problem (bounds beyond ``BIG`` dropped): ``(status, z, objective)``."""
+    """Clarabel on the same problem (bounds beyond ``BIG`` dropped): ``(status, z, objective,
+    iterations)``."""
     n = g.shape[0]
     A = np.vstack([C, np.eye(n)])
     lo, hi = np.concatenate([l, lb]), np.concatenate([u, ub])
@@ -208,7 +226,7 @@ def clarabel_reference(H, g, C, l, u, lb, ub, tol=1e-9):
     # "Almost": met Clarabel's reduced tolerances (1e-5..1e-4) only.
     status = {"Solved": S, "PrimalInfeasible": P_INF, "DualInfeasible": D_INF,
               "AlmostPrimalInfeasible": P_INF}.get(str(r.status))  # fmt: skip
-    return status, z, 0.5 * z @ H @ z + g @ z
+    return status, z, 0.5 * z @ H @ z + g @ z, int(r.iterations)
 
 
 def objective(d, z):
@@ -249,12 +267,30 @@ def test_hard_float64(cases, solution64):
             bad.append((i, kind, int(status[i]), int(expected)))
             continue
         if expected == S:
-            _, _, f_ref = clarabel_reference(*(c[k] for k in KEYS))
+            f_ref = clarabel_reference(*(c[k] for k in KEYS))[2]
             gap = rel_gap(objective(c, np.asarray(solution64.z[i])), f_ref)
             if gap > 1e-6:
                 bad.append((i, kind, "objective", gap))
     assert not bad, bad
     assert not np.any(status == QPStatus.NUMERICAL_ERROR)
+
+
+LP_LIKE = ("lp", "lp_degenerate", "singular_H", "degenerate", "dependent_eq", "mixed")
+
+
+def test_lp_like_iterations_within_twice_clarabel(cases, solution64):
+    """LP-like and degenerate instances (zero or singular H, a degenerate vertex, redundant or
+    dependent rows): SOLVED by the interior point method (batched) in at most twice Clarabel's
+    iterations on the same problem."""
+    status, iters = np.asarray(solution64.status), np.asarray(solution64.iterations)
+    over = []
+    for i, (kind, _, c) in enumerate(cases):
+        if kind in LP_LIKE:
+            ref_iters = clarabel_reference(*(c[k] for k in KEYS))[3]
+            assert status[i] == S, (kind, int(status[i]))
+            if iters[i] > 2 * ref_iters:
+                over.append((kind, int(iters[i]), ref_iters))
+    assert not over, over
 
 
 single = jax.jit(solve_qp)
@@ -272,7 +308,7 @@ def test_hard_float64_unbatched(cases):
         if status != expected:
             bad.append((i, kind, status, int(expected)))
         elif expected == S:
-            _, _, f_ref = clarabel_reference(*(c[k] for k in KEYS))
+            f_ref = clarabel_reference(*(c[k] for k in KEYS))[2]
             gap = rel_gap(objective(c, np.asarray(sol.z)), f_ref)
             if gap > 1e-6:
                 bad.append((i, kind, "objective", gap))
@@ -293,7 +329,7 @@ def test_hard_float32(cases):
         if status[i] not in (expected, QPStatus.MAX_ITER):
             bad.append((i, kind, int(status[i])))
         elif status[i] == S == expected:
-            _, _, f_ref = clarabel_reference(*(c[k] for k in KEYS))
+            f_ref = clarabel_reference(*(c[k] for k in KEYS))[2]
             gap = rel_gap(objective(c, np.asarray(sol.z[i], np.float64)), f_ref)
             if gap > 1e-3:
                 bad.append((i, kind, "objective", gap))

@@ -19,8 +19,8 @@ from .qp import QPStatus as QPStatus
 from .qp import select_method as select_method
 from .qp import solve_qp as solve_qp
 from .settings import Settings as Settings
+from .settings import dtype_settings as dtype_settings
 from .settings import floor_tol as floor_tol
-from .settings import settings as settings
 
 __all__ = [
     "METHODS",
@@ -40,7 +40,7 @@ __all__ = [
     "primal_certificate",
     "reduced_lqr",
     "select_method",
-    "settings",
+    "dtype_settings",
     "solve_dare",
     "solve_qp",
 ]

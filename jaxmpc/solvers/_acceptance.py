@@ -35,8 +35,9 @@ finite sides whose support ``sum hi_i y_i^+ - lo_i y_i^-`` stays below ``-e sum 
 after adding what its residual ``A'y`` can reach over the box (``sum_j |A'y|_j max|box_j|``),
 with ``|A'y|_j <= e (|A|' |y|)_j`` on unboxed variables (Farkas: no ``z`` has ``lo <= A z <=
 hi``; rigorous where every variable is boxed).
-Dual infeasibility: a ray ``d`` with ``|H d|_j <= e (|H| |d|)_j``, ``g'd < -e |g|'|d|`` and
-``A d`` in the recession cone of the bounds to ``e |A| |d|`` (the objective falls without limit).
+Dual infeasibility: a ray ``d`` with ``|H d|_inf <= e max(1, max|H|) |d|_inf``,
+``g'd < -e |g|'|d|`` and ``A d`` in the recession cone of the bounds to ``e max|A_i| |d|_inf``
+per row (OSQP's tests, row by row; the objective falls without limit).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .settings import settings
+from .settings import dtype_settings
 
 Array = jax.Array
 
@@ -86,7 +87,7 @@ def accept(qp, z, y, tol: float, convex) -> Verdict:
 def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
     """`accept` on the stacked rows: ``lo, hi: (p,)`` the bounds of ``[C; I]``."""
     dtype = z.dtype
-    rho = settings(dtype).roundoff
+    rho = dtype_settings(dtype).roundoff
     m = C.shape[0]
     absC, absz, absy = jnp.abs(C), jnp.abs(z), jnp.abs(y)
     Hs = 0.5 * (H + H.T)
@@ -100,7 +101,9 @@ def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
     viol = jnp.where(fin, jnp.stack([b[0] - a, a - b[1]]), -jnp.inf)
     limit = tol * (scale + jnp.abs(b)) + rho * mag
     excess = viol - limit
-    rel_slack = jnp.where(fin, jnp.maximum(-viol, 0.0) / (scale + jnp.abs(b) + mag), 1.0)
+    denom = scale + jnp.abs(b) + mag  # 0 only for an empty row at a zero bound (slack 0)
+    slack = jnp.maximum(-viol, 0.0) / jnp.where(denom > 0, denom, 1.0)
+    rel_slack = jnp.where(fin, slack, 1.0)
     y_rel = jnp.stack([jnp.maximum(-y, 0.0), jnp.maximum(y, 0.0)]) / (
         1.0 + jnp.max(absy, initial=0.0)
     )
@@ -129,7 +132,7 @@ def is_convex(H) -> Array:
     Cholesky factorization is finite). Empty ``H`` is convex."""
     if H.shape[0] == 0:
         return jnp.asarray(True)
-    shift = settings(H.dtype).convex_shift * (1.0 + jnp.max(jnp.abs(H)))
+    shift = dtype_settings(H.dtype).convex_shift * (1.0 + jnp.max(jnp.abs(H)))
     Hs = 0.5 * (H + H.T) + shift * jnp.eye(H.shape[0], dtype=H.dtype)
     L = lax.linalg.cholesky(Hs, symmetrize_input=False)
     return jnp.all(jnp.isfinite(jnp.diagonal(L)))
@@ -141,7 +144,7 @@ def primal_certificate(C, lo, hi, y) -> Array:
     |z_j|``: with ``Z_j`` the box's largest magnitude, the test asks ``support + sum_j |A'y|_j
     Z_j < -e weight`` over boxed variables, and ``|A'y|_j`` within ``e (|A|'|y|)_j`` on the
     others."""
-    e = settings(y.dtype).eps_inf
+    e = dtype_settings(y.dtype).eps_inf
     m = C.shape[0]
     y_hi, y_lo = jnp.maximum(y, 0.0), jnp.maximum(-y, 0.0)
     fin_lo, fin_hi = jnp.isfinite(lo), jnp.isfinite(hi)
@@ -169,17 +172,20 @@ def primal_certificate(C, lo, hi, y) -> Array:
 
 def dual_certificate(H, g, C, lo, hi, d) -> Array:
     """bool: ``d: (n,)`` proves the QP of these rows unbounded below (module docstring)."""
-    e = settings(d.dtype).eps_inf
+    e = dtype_settings(d.dtype).eps_inf
     absd = jnp.abs(d)
+    d_max = jnp.max(absd, initial=0.0)
     Hs = 0.5 * (H + H.T)
     Ad = jnp.concatenate([C @ d, d])
-    absA_d = jnp.concatenate([jnp.abs(C) @ absd, absd])
-    cone = jnp.where(jnp.isfinite(hi), Ad - e * absA_d, -jnp.inf)
-    cone = jnp.maximum(cone, jnp.where(jnp.isfinite(lo), -Ad - e * absA_d, -jnp.inf))
+    row_norm = jnp.concatenate([jnp.max(jnp.abs(C), axis=1, initial=0.0), jnp.ones_like(d)])
+    lim = e * row_norm * d_max
+    cone = jnp.where(jnp.isfinite(hi), Ad - lim, -jnp.inf)
+    cone = jnp.maximum(cone, jnp.where(jnp.isfinite(lo), -Ad - lim, -jnp.inf))
     slope = g @ d
+    h_max = jnp.maximum(jnp.max(jnp.abs(Hs), initial=0.0), 1.0)
     return (
-        (jnp.max(absd, initial=0.0) > 0)
-        & jnp.all(jnp.abs(Hs @ d) <= e * (jnp.abs(Hs) @ absd))
+        (d_max > 0)
+        & (jnp.max(jnp.abs(Hs @ d), initial=0.0) <= e * h_max * d_max)
         & (slope < -e * (jnp.abs(g) @ absd))
         & jnp.all(cone <= 0.0)
         & jnp.isfinite(slope + jnp.sum(Ad))

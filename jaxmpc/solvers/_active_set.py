@@ -28,9 +28,9 @@ Where no row is active (a cold start without equality rows, a warm one with box 
 exactly and contracts the constraint error by about ``1 / (1 + rho sigma)`` (``sigma``: the
 smallest nonzero eigenvalue of ``C_a H_P^{-1} C_a'``); dependent active rows (a degenerate
 vertex) need no special case, and of their many multiplier splits the steps keep the one nearest
-the start. Only vector triangular solves follow the factorization: on this CPU a matrix
-right-hand side (LAPACK trsm on threaded BLAS) took 8-16 ms under load against ~0.2 ms for the
-whole step. The box multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
+the start. Only vector triangular solves follow the factorization: a matrix right-hand side
+(LAPACK trsm on threaded BLAS) was two orders of magnitude slower on a loaded 2-core CPU.
+The box multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
 
 The check (``check``): the one acceptance test of every method (:func:`._acceptance.accept`:
 per-row feasibility, per-column stationarity, complementarity, everything finite, ``H``
@@ -50,7 +50,7 @@ from jax.scipy.linalg import cho_solve
 
 from . import _acceptance
 from ._contract import MethodResult
-from .settings import floor_tol, settings
+from .settings import dtype_settings, floor_tol
 from .status import QPStatus
 
 Array = jax.Array
@@ -59,7 +59,8 @@ Array = jax.Array
 class Data(NamedTuple):
     """The problem as the steps read it: ``H: (n, n)`` symmetric, ``g: (n,)``, ``C: (m, n)``,
     ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
-    equality rows; ``convex``: bool, ``H`` shown positive semidefinite; ``qp``: the problem
+    equality rows; ``convex``: bool, ``H`` shown positive semidefinite; ``bad``: bool, NaN or
+    inf in ``H, g, C`` or NaN in a bound; ``qp``: the problem
     as given (the acceptance test reads it); ``tol``: static, floored."""
 
     H: Array
@@ -69,6 +70,7 @@ class Data(NamedTuple):
     hi: Array
     eq: Array
     convex: Array
+    bad: Array
     qp: tuple
     tol: float
 
@@ -85,7 +87,8 @@ class Check(NamedTuple):
     """``ok``: bool, accepted; ``primal_residual, dual_residual``: as in ``QPSolution``;
     ``excess: (2, p)`` each lower / upper side's violation beyond its limit (positive:
     violated); ``wrong: (p,)`` the wrong-sign part of each active side's multiplier, held to
-    ``y_slack``."""
+    ``y_slack``; ``failure``: the status where rejected (NUMERICAL_ERROR for bad data,
+    NOT_CONVEX, else MAX_ITER)."""
 
     ok: Array
     primal_residual: Array
@@ -93,6 +96,7 @@ class Check(NamedTuple):
     excess: Array
     wrong: Array
     y_slack: Array
+    failure: Array
 
 
 def prepare(qp, tol: float) -> Data:
@@ -101,7 +105,11 @@ def prepare(qp, tol: float) -> Data:
     lo, hi = jnp.concatenate([l, lb]), jnp.concatenate([u, ub])
     tol = floor_tol(tol, g.dtype)
     Hs = 0.5 * (H + H.T)
-    return Data(Hs, g, C, lo, hi, lo == hi, _acceptance.is_convex(Hs), tuple(qp), tol)
+    bad = ~jnp.isfinite(jnp.sum(Hs) + jnp.sum(g) + jnp.sum(C)) | jnp.any(
+        jnp.isnan(lo) | jnp.isnan(hi)
+    )
+    convex = _acceptance.is_convex(jnp.where(bad, 0.0, Hs))
+    return Data(Hs, g, C, lo, hi, lo == hi, convex, bad, tuple(qp), tol)
 
 
 def guess(d: Data, y0, yb0) -> Sides:
@@ -150,7 +158,7 @@ def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
     Ca = a[:, None] * C * P[None, :]
     rb = a * (b[:m] - C @ zb)
     CtC = Ca.T @ Ca
-    cfg = settings(dtype)
+    cfg = dtype_settings(dtype)
     rho = cfg.as_rho * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
     L = _cholesky(HP + rho * CtC)
     y = a * y_start  # of a dependent set, the split nearest the start
@@ -174,13 +182,16 @@ def check(d: Data, s: Sides, z, y, y_box) -> Check:
     # Wrong sign: y < 0 on an upper side, y > 0 on a lower side (equality rows: free sign).
     wrong = jnp.where(d.eq, 0.0, jnp.where(s.up, -yy, jnp.where(s.dn, yy, 0.0)))
     y_slack = d.tol * (1.0 + jnp.max(jnp.abs(yy), initial=0.0))
-    return Check(v.ok, v.primal_residual, v.dual_residual, v.excess, wrong, y_slack)
+    failure = jnp.where(
+        d.bad, QPStatus.NUMERICAL_ERROR, jnp.where(d.convex, QPStatus.MAX_ITER, QPStatus.NOT_CONVEX)
+    )
+    return Check(v.ok, v.primal_residual, v.dual_residual, v.excess, wrong, y_slack, failure)
 
 
 def result(s: Sides, z, y, y_box, chk: Check) -> MethodResult:
-    """The `MethodResult` of a checked candidate: SOLVED where accepted, else MAX_ITER."""
+    """The `MethodResult` of a checked candidate: SOLVED where accepted, else its failure."""
     dtype = z.dtype
-    status = jnp.where(chk.ok, QPStatus.SOLVED, QPStatus.MAX_ITER).astype(jnp.int32)
+    status = jnp.where(chk.ok, QPStatus.SOLVED, chk.failure).astype(jnp.int32)
     return MethodResult(
         z, jnp.concatenate([y, y_box]), status, jnp.zeros((), jnp.int32),
         chk.primal_residual, chk.dual_residual, s.dn.astype(dtype), s.up.astype(dtype),

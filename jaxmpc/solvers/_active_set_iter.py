@@ -31,9 +31,10 @@ from .status import QPStatus
 # Sides changed per round: those within this fraction of the largest violation (wrong sign).
 # From a warm start, changing every one at once (a plain primal-dual active-set step) cycled
 # on the OCP's degenerate vertices (box and cumulative rows active together) and one at a time
-# needed ~2x the rounds; 0.5 accepted as many as the 3 largest (95/99 warm starts of the bench
-# loop) without a sort. From nothing (cold), changing all at once did best (90/100 within 11
-# rounds, against 83/100 within 20 at 0.5).
+# needed about twice the rounds; 0.5 accepted as many as the 3 largest without a sort. From
+# nothing (cold), changing all at once did best. The acceptance of the bench loop's warm
+# rounds is measured by `benchmarks/bench.py` (its "warm round" column in
+# `benchmarks/results/bench-cpu-quick.md`).
 WARM_FRACTION = 0.5
 COLD_FRACTION = 0.0
 

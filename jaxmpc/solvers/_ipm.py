@@ -62,8 +62,6 @@ from ._ipm_state import (  # noqa: F401  (re-exported: the status codes and setu
 from ._ipm_steps import advance, check_candidate, direction, measure
 from .status import RUNNING, QPStatus
 
-REFINE_ROUNDS = 2  # active-set rounds after a converged answer rejected in the given units
-
 
 def initial_state(pb: Problem, sc, warm) -> State:
     """Cold: ``z = 0`` and a START projection first; warm ``(z0, y0: (p,))``: slacks and
@@ -144,15 +142,15 @@ def solve_method(qp, warm, max_iter: int, tol: float) -> MethodResult:
         verdict.dual_residual, st.act[0], st.act[1],
     )  # fmt: skip
     # Converged on the equilibrated problem but rejected in the given units (a badly scaled
-    # column's stationarity, say): active-set rounds in these units from its active set,
-    # exact on that set, before calling it MAX_ITER.
+    # column's stationarity, say): one active-set round in these units on its active set,
+    # exact on that set, before calling it MAX_ITER. One round, no loop: a while loop inside
+    # this cond, vmapped, hung XLA's CPU runtime (0.10.2) intermittently.
     rejected = (st.status == SOLVED) & ~verdict.ok & convex
 
     def refine():
-        best, _ = _active_set_iter.solve_rounds(qp, y_row, y_box, verdict_tol, REFINE_ROUNDS)
+        _, _, best, _ = _active_set_iter.first_round(qp, y_row, y_box, verdict_tol)
+        best = best._replace(iterations=out.iterations)
         take = best.status == SOLVED
-        return jax.tree.map(
-            lambda a, b: jnp.where(take, a, b), best._replace(iterations=out.iterations), out
-        )
+        return jax.tree.map(lambda a, b: jnp.where(take, a, b), best, out)
 
     return lax.cond(rejected, refine, lambda: out)

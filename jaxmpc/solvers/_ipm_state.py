@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .settings import floor_tol, settings
+from .settings import dtype_settings, floor_tol
 from .status import QPStatus
 
 Array = jax.Array
@@ -52,7 +52,7 @@ class Settings(NamedTuple):
 
     @staticmethod
     def make(dtype, max_iter: int, tol: float) -> Settings:
-        cfg = settings(dtype)
+        cfg = dtype_settings(dtype)
         tol = floor_tol(tol, dtype)
         return Settings(
             max_iter=max_iter,
@@ -125,7 +125,7 @@ def context(pb: Problem, sc: Array) -> Context:
     """Named views of ``pb`` and its ``scalars``."""
     rows, flags = pb.rows, pb.flags
     fs, feq = rows[2:4], rows[4]
-    cfg = settings(pb.g.dtype)
+    cfg = dtype_settings(pb.g.dtype)
     scale_H = jnp.maximum(jnp.maximum(sc[0], sc[1]), 1.0)
     return Context(
         H=pb.H,

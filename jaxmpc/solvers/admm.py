@@ -41,7 +41,7 @@ import jaxmpc.solvers._admm_ops as ops
 
 from . import _acceptance
 from ._contract import MethodResult
-from .settings import floor_tol, settings
+from .settings import dtype_settings, floor_tol
 from .status import RUNNING, QPStatus
 
 Array = jax.Array
@@ -302,7 +302,7 @@ def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
     n, p = g.shape[0], lo.shape[0]
     tol = floor_tol(tol, dtype)
     eps_admm = jnp.inf if opts.eps_admm is None else max(float(opts.eps_admm), tol)
-    eps_inf = max(settings(dtype).eps_inf, tol)
+    eps_inf = max(dtype_settings(dtype).eps_inf, tol)
     convex = _acceptance.is_convex(H)
     sp = ops.ruiz(H, g, C, lo, hi, opts.scaling_iters)
     rho = jnp.asarray(opts.rho, dtype)

@@ -20,66 +20,49 @@ bound active), so the KKT conditions read
     y_i \ge 0 \text{ if } (Az)_i = hi_i,\quad y_i \le 0 \text{ if } (Az)_i = lo_i,\quad
     y_i = 0 \text{ otherwise}.
 
-Preprocessing. Bounds of magnitude ``>= 1e20`` mean none (they become infinite); the problem
-is then equilibrated (Ruiz scaling of the rows of ``C`` and of the variables, and a cost scale:
-:mod:`._scaling`); the loop runs on the scaled problem, and ``z, y, y_box`` and the reported
-residuals are mapped back to the original units. ``tol`` applies to the scaled problem.
+Preprocessing (once, at the face, for every method). Bounds of magnitude ``>= 1e20``
+(`settings.NO_BOUND`) mean none and become infinite (the one sanitizer,
+`_scaling.drop_huge_bounds`); every finite bound below that is a constraint. ``tol`` is floored
+once, per dtype (`settings.floor_tol`).
 
-Algorithm. An infeasible-start primal-dual interior point method with Mehrotra's
-predictor-corrector.  Each finite side of each row gets a slack ``s >= 0`` and a multiplier
-``lam >= 0`` (infinite sides are masked out).  Eliminating slacks and multipliers from the Newton
-system leaves the reduced normal equations
+The acceptance test (:mod:`._acceptance`, `jaxmpc.solvers.accept`). Every method's answer is
+SOLVED only if it passes the one test, in the units of the given problem: each row against its
+own bound (``viol_i <= tol (min(1, |A_i|) + |b_i|) + 100 eps |A_i| |z|``, so one loose bound
+loosens no other row), stationarity per column, complementarity per side, everything finite
+(a NaN anywhere fails), and ``H`` shown positive semidefinite by a factorization. A method
+that stops without such an answer reports MAX_ITER; PRIMAL_INFEASIBLE and DUAL_INFEASIBLE come
+only with a ray that passes the certificate test of the same module (returned in ``y, y_box``
+or ``z``); NaN in the data is NUMERICAL_ERROR; an ``H`` that fails the convexity factorization
+is NOT_CONVEX. The C++ kernel computes the same test (``native/src/qp_check.h``).
 
-.. math::
+The methods (``method=``; the result of each is a `_contract.MethodResult`, turned into the
+`QPSolution` once, with its derivative, at the face):
 
-    (H + C^\top D_C C + D_{box} + \rho I)\,\Delta z = r,\qquad
-    D = \mathrm{lam_{lo}}/s_{lo} + \mathrm{lam_{hi}}/s_{hi},
-
-one ``n x n`` Cholesky per iteration, reused by the predictor and the corrector solve.  A
-static regularization ``rho`` keeps this matrix ``M`` positive definite in exact arithmetic;
-where roundoff still breaks the factorization (``D`` spans too many orders of magnitude, as
-at a degenerate optimum), that iteration is redone with ``D`` capped at ``1e8`` and ``M``
-shifted by ``1e-12`` times a bound on ``max diag M`` (``1e4`` and ``1e-5`` in float32), so every
-step comes from a defined factorization; only a second breakdown is a NUMERICAL_ERROR, never
-seen on finite data (``tests/test_qp_hard.py``).  The loop is a ``lax.while_loop`` with a
-static ``max_iter``, so a vmapped batch runs until its slowest member stops; finished members
-are frozen.
-
-Termination (relative, ``tol`` floored at ``100 eps`` of the dtype):
-
-* SOLVED: primal residual, dual residual and complementarity gap below ``tol``;
-* PRIMAL_INFEASIBLE: the multipliers form a Farkas certificate,
-  ``||A'y|| <= eps ||y||`` and ``hi'y+ + lo'y- < -eps ||y||`` (OSQP's test, applied to the
-  diverging IPM multipliers);
-* DUAL_INFEASIBLE: the step ``dz`` is an unbounded ray (``H dz ~ 0``, ``g'dz < 0``, ``A dz`` in
-  the recession cone of the bounds);
-* NUMERICAL_ERROR: NaN/inf in ``H, g, C``, NaN in a bound, or a non-finite iterate (on the
-  hard instances of ``tests/test_qp_hard.py``, finite data never gave it);
-* MAX_ITER otherwise.  ``z`` is the last iterate and is meaningful only when SOLVED.
-
-Active set first (the rule). Before the interior point method, active-set rounds
-(:mod:`._active_set_iter`) are tried: each is one Cholesky factorization on a guessed active
-set (:mod:`._active_set`) and an exact KKT check at ``tol``; a rejected guess adds its most
-violated sides and drops its most wrong-sign multipliers, and the next round retries. With
-``warm_start`` they start from its active set (the multipliers' signs), at most
-``WARM_ROUNDS``; without one, for ``n <= COLD_MAX_N`` (static shapes), from the equality rows
-alone (the unconstrained solution), at most ``COLD_ROUNDS``. An accepted candidate is optimal to
-``tol`` and is returned as SOLVED with 0 iterations; only where every round is rejected does
-the interior point method run (``lax.cond``), and it alone reports infeasibility. Under
-``vmap`` a cond would run every branch, so the batched rule
-(``jax.custom_batching.custom_vmap``) runs the interior point method alone, as before the
-rounds existed (from a warm start, its first polish tries the same warm active set).
-
-On a CPU (`jax.lax.platform_dependent`, resolved when lowering), unbatched, where the native
-kernels are built (`jaxmpc.native`) and ``n <= COLD_MAX_N``, a dual active-set method in C++
-(Goldfarb-Idnani: from the unconstrained minimum, add the most violated side, keep the active
-multipliers nonnegative) takes the place of the rounds after the warm round (cold: at once).
-It ends with the same exact KKT check in C++; only an answer that passes is SOLVED, and
-otherwise the interior point method runs as before. It needs a positive definite ``H`` (the
-condensed OCP's is: ``R > 0``); a semidefinite one fails its Cholesky at once. On the smooth
-loop's 100 OCP-2 QPs (``benchmarks/xla_floor.py``) it was accepted on all 100, cold, within
-5e-14 of the interior point solution. Its iterations are not counted in ``iterations`` (the
-interior point method's), which stays 0 for every active-set answer.
+* ``"ipm"`` (:mod:`._ipm`): an infeasible-start primal-dual interior point method with
+  Mehrotra's predictor-corrector on the Ruiz-equilibrated problem (:mod:`._scaling`), one
+  ``n x n`` Cholesky of the reduced normal equations
+  ``(H + C' D_C C + D_box + rho I) dz = r`` per iteration (``D = lam/s`` per side), a static
+  regularization and, where roundoff breaks a factorization, that iteration redone with ``D``
+  capped and ``M`` shifted (`settings.Settings`), polishing on the guessed active set, and
+  OSQP's infeasibility tests on its diverging iterates (then checked as above). A converged
+  answer that the test rejects in the given units gets two active-set rounds from its active
+  set. The loop is a ``lax.while_loop`` with a static ``max_iter``: a vmapped batch runs until
+  its slowest member stops (finished members are frozen).
+* ``"active_set"`` (:mod:`._active_set_iter`): rounds of one Cholesky factorization on a
+  guessed active set (:mod:`._active_set`) and the test; a rejected guess adds its most
+  violated sides and drops its most wrong-sign multipliers. From a warm start's active set at
+  most ``ActiveSetOptions.warm_rounds``, cold from the equality rows at most ``cold_rounds``;
+  ``iterations`` counts rounds.
+* ``"native"`` (:mod:`._native_qp`): the C++ Goldfarb-Idnani dual active-set kernel (CPU; needs
+  ``H`` positive definite: the condensed OCP's is, ``R > 0``).
+* ``"admm"`` (:mod:`.admm`): OSQP-style ADMM of matrix-vector products, for large batches on a
+  GPU.
+* ``"auto"`` (default): the rule of `select_method`, one problem at a time: the warm start's
+  own round, then on a CPU the kernel (elsewhere more rounds), then the interior point method,
+  each behind a ``lax.cond`` on the previous stage's acceptance; under ``vmap`` (a cond with a
+  batched predicate runs both branches; ``jax.custom_batching.custom_vmap``) on a CPU the
+  kernel on the whole batch, then the interior point method only where some member was
+  rejected, elsewhere the interior point method alone.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -121,6 +104,7 @@ __all__ = [
 
 Array = jax.Array
 METHODS = ("auto", "ipm", "active_set", "native", "admm")
+"""The values `solve_qp` accepts as ``method`` (module docstring: what each runs)."""
 _FIELDS = ("H", "g", "C", "l", "u", "lb", "ub")
 
 
@@ -223,8 +207,11 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
        rounds, from the warm set or, cold and ``n <= cold_max_n``, from the equality rows);
     3. ``"ipm"``, the interior point method, which alone may report infeasibility.
 
-    Under ``jax.vmap`` (a batch) the rule is ``["ipm"]``: a ``lax.cond`` with a batched
-    predicate runs both branches, so the stages before it would cost every member their time.
+    Under ``jax.vmap`` (a batch) a ``lax.cond`` with a batched predicate runs both branches,
+    so the rule is ``["native", "ipm"]`` on a CPU with the kernels (``n <= cold_max_n``: the
+    kernel on the whole batch in one call, spread over the cores; the interior point method
+    on the batch only where some member was rejected, an unbatched predicate, its answers
+    replacing the rejected members') and ``["ipm"]`` elsewhere.
     Call it to see what a solve will run; shapes and dtype decide it, never values.
     """
     opts = ActiveSetOptions() if options is None else options
@@ -329,6 +316,28 @@ def _cold_start(qp: QP):
     return zeros, jnp.zeros((qp.C.shape[0],), dtype), zeros
 
 
+def _kernel_batch_then_ipm(batched_ipm, tol: float):
+    """A batch on a CPU: the native kernel on every member in one call (it spreads the batch
+    over the machine's cores), then, only where some member was rejected (an unbatched
+    predicate, so a real ``lax.cond``), the interior point method on the batch, whose answers
+    replace the rejected members' only."""
+
+    def run(qp, start):
+        out = jax.vmap(lambda q: _native_qp.solve(q, tol))(qp)
+        rejected = out.status != QPStatus.SOLVED
+
+        def fallback():
+            alt = batched_ipm(qp, start)
+            pick = lambda a, b: jnp.where(  # noqa: E731
+                jnp.reshape(rejected, rejected.shape + (1,) * (a.ndim - 1)), a, b
+            )
+            return jax.tree.map(pick, alt, out)
+
+        return lax.cond(jnp.any(rejected), fallback, lambda: out)
+
+    return run
+
+
 def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
     """The rule of `select_method`, one problem at a time: each stage behind a ``lax.cond``
     on the previous stage's acceptance; the batched rule (``custom_vmap``) runs the interior
@@ -374,8 +383,18 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
-        in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
+        qp_b, start_b = jax.tree.map(
+            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
+            (qp, start),
+            (in_batched[0], in_batched[1]),
+        )
+        batched_ipm = lambda qp, start: jax.vmap(ipm)(qp, start)  # noqa: E731
+        if _native_qp.usable(qp) and small:
+            out = lax.platform_dependent(
+                qp_b, start_b, cpu=_kernel_batch_then_ipm(batched_ipm, tol), default=batched_ipm
+            )
+        else:
+            out = batched_ipm(qp_b, start_b)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, start)

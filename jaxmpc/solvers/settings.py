@@ -1,7 +1,7 @@
 """Every tolerance and weight of the QP methods, named once, per dtype (the model is DAQP's
 ``constants.h``).
 
-`settings(dtype)` returns the block for a floating dtype; `floor_tol(tol, dtype)` is the one
+`dtype_settings(dtype)` returns the block for a floating dtype; `floor_tol(tol, dtype)` is the one
 place a user's ``tol`` is floored to what the precision can resolve. The C++ kernel
 (``native/src/qp_status.h``) repeats the three numbers it needs (``NO_BOUND``, the floor and
 the roundoff factor) and `tests/test_native.py` compares them with these.
@@ -89,11 +89,11 @@ def _make(dtype) -> Settings:
 _BLOCKS = {jnp.dtype(d): _make(d) for d in (jnp.float32, jnp.float64)}
 
 
-def settings(dtype) -> Settings:
+def dtype_settings(dtype) -> Settings:
     """The `Settings` of a floating dtype (float32 or float64; float16/bfloat16 use float32's)."""
     return _BLOCKS.get(jnp.dtype(dtype), _BLOCKS[jnp.dtype(jnp.float32)])
 
 
 def floor_tol(tol: float, dtype) -> float:
     """``tol`` floored at ``TOL_FLOOR_EPS`` machine epsilons of ``dtype`` (static)."""
-    return max(float(tol), settings(dtype).tol_floor)
+    return max(float(tol), dtype_settings(dtype).tol_floor)

@@ -144,9 +144,8 @@ Verdict<T> accept(int64_t n, int64_t m, const T* H, const T* g, const T* C, cons
         if (std::isnan(viol)) p_nan = true;
         p_res = viol > p_res ? viol : p_res;
         if (!(side_excess(viol, b, scale, mag, tol) <= T(0))) ok = false;
-        // As in _acceptance.accept: a zero row of C with a zero bound and z = 0 gives 0/0
-        // (NaN: rejected) there as here.
-        slack_rel = (-viol > 0 ? -viol : T(0)) / (scale + std::fabs(b) + mag);
+        const T denom = scale + std::fabs(b) + mag;  // 0 only for an empty row at 0
+        slack_rel = (-viol > 0 ? -viol : T(0)) / (denom > T(0) ? denom : T(1));
       }
       if (!(y_rel * slack_rel <= tol)) ok = false;
     }
