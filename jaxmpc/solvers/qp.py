@@ -60,9 +60,8 @@ The methods (``method=``; the result of each is a `_contract.MethodResult`, turn
 * ``"auto"`` (default): the rule of `select_method`, one problem at a time: the warm start's
   own round, then on a CPU the kernel (elsewhere more rounds), then the interior point method,
   each behind a ``lax.cond`` on the previous stage's acceptance; under ``vmap`` (a cond with a
-  batched predicate runs both branches; ``jax.custom_batching.custom_vmap``) on a CPU the
-  kernel on the whole batch, then the interior point method only where some member was
-  rejected, elsewhere the interior point method alone.
+  batched predicate runs both branches) the interior point method alone
+  (``jax.custom_batching.custom_vmap``).
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -207,11 +206,10 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
        rounds, from the warm set or, cold and ``n <= cold_max_n``, from the equality rows);
     3. ``"ipm"``, the interior point method, which alone may report infeasibility.
 
-    Under ``jax.vmap`` (a batch) a ``lax.cond`` with a batched predicate runs both branches,
-    so the rule is ``["native", "ipm"]`` on a CPU with the kernels (``n <= cold_max_n``: the
-    kernel on the whole batch in one call, spread over the cores; the interior point method
-    on the batch only where some member was rejected, an unbatched predicate, its answers
-    replacing the rejected members') and ``["ipm"]`` elsewhere.
+    Under ``jax.vmap`` (a batch) the rule is ``["ipm"]``: a ``lax.cond`` with a batched
+    predicate runs both branches, so the stages before it would cost every member their time.
+    (The native kernel takes whole batches, spread over the cores, through
+    ``method="native"``.)
     Call it to see what a solve will run; shapes and dtype decide it, never values.
     """
     opts = ActiveSetOptions() if options is None else options
@@ -316,28 +314,6 @@ def _cold_start(qp: QP):
     return zeros, jnp.zeros((qp.C.shape[0],), dtype), zeros
 
 
-def _kernel_batch_then_ipm(batched_ipm, tol: float):
-    """A batch on a CPU: the native kernel on every member in one call (it spreads the batch
-    over the machine's cores), then, only where some member was rejected (an unbatched
-    predicate, so a real ``lax.cond``), the interior point method on the batch, whose answers
-    replace the rejected members' only."""
-
-    def run(qp, start):
-        out = jax.vmap(lambda q: _native_qp.solve(q, tol))(qp)
-        rejected = out.status != QPStatus.SOLVED
-
-        def fallback():
-            alt = batched_ipm(qp, start)
-            pick = lambda a, b: jnp.where(  # noqa: E731
-                jnp.reshape(rejected, rejected.shape + (1,) * (a.ndim - 1)), a, b
-            )
-            return jax.tree.map(pick, alt, out)
-
-        return lax.cond(jnp.any(rejected), fallback, lambda: out)
-
-    return run
-
-
 def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
     """The rule of `select_method`, one problem at a time: each stage behind a ``lax.cond``
     on the previous stage's acceptance; the batched rule (``custom_vmap``) runs the interior
@@ -383,18 +359,8 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
-        qp_b, start_b = jax.tree.map(
-            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
-            (qp, start),
-            (in_batched[0], in_batched[1]),
-        )
-        batched_ipm = lambda qp, start: jax.vmap(ipm)(qp, start)  # noqa: E731
-        if _native_qp.usable(qp) and small:
-            out = lax.platform_dependent(
-                qp_b, start_b, cpu=_kernel_batch_then_ipm(batched_ipm, tol), default=batched_ipm
-            )
-        else:
-            out = batched_ipm(qp_b, start_b)
+        in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
+        out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, start)
