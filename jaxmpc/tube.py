@@ -27,7 +27,7 @@ collects the disturbance, the plant/model mismatch and the linearization remaind
   remainder, no fixed point: it settles for every `eta_w`); `robust_support`: `robust_tube`
   and its support tightening. Both build the transition stack once and reduce only its
   `L (L + 1) / 2` nonzero blocks; the blocks' 2-norms come from a batched Jacobi eigenvalue
-  (`_jacobi`), one fused loop rather than one LAPACK call per block. `two_phase_support`:
+  (`jacobi`), one fused loop rather than one LAPACK call per block. `two_phase_support`:
   `linear_support` where the matrix is one `G` over the first `m` stages and one `F` over the
   rest (the proven tube: constant row Jacobian, one gain per phase), from the
   `(N + 1) max(m, 1)` distinct blocks `F^a G^b`.
@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
-from ._jacobi import MAX_SIZE, max_eigenvalue
+from .jacobi import MAX_SIZE, max_eigenvalue
 from .linalg import bidiagonal_solve, safe_sqrt, spectral_norm
 
 
@@ -137,7 +137,7 @@ def _radius_of(blocks: jax.Array, k, L: int, projection, index=None) -> jax.Arra
 
 def _block_norms(M: jax.Array) -> jax.Array:
     """`||M||_2` of `M: (P, p, n)` blocks: `sqrt(lambda_max)` of the smaller Gram matrix by
-    batched Jacobi (`_jacobi`: one fused loop instead of `P` LAPACK calls) where it is at most
+    batched Jacobi (`jacobi`: one fused loop instead of `P` LAPACK calls) where it is at most
     `MAX_SIZE` square, else `linalg.spectral_norm`."""
     p, n = M.shape[-2:]
     if min(p, n) > MAX_SIZE:

@@ -8,7 +8,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "jaxmpc"
 UPPER = ("jaxmpc.arm", "jaxmpc.plants", "jaxmpc.experiments", "jaxmpc.validation", "jaxmpc.cli")
-LEAVES = ("jaxmpc._checks", "jaxmpc.linalg", "jaxmpc.native._library")  # import nothing of jaxmpc
+# These import nothing of jaxmpc.
+LEAVES = ("jaxmpc._checks", "jaxmpc.linalg", "jaxmpc.jacobi", "jaxmpc.native.library")
 MAX_FUNCTION_LINES = 100
 MAX_MODULE_LINES = 400
 

@@ -19,17 +19,24 @@ from test_qp import KEYS, clarabel_solve, ocp_qps, random_qps, solve, to_qp
 from jaxmpc import native
 from jaxmpc.linearize import AffineModel
 from jaxmpc.ocp import LQOCP, condense, condense_kernel, condense_xla
-from jaxmpc.solvers import _scaling
 
 # The JAX acceptance test the C++ one mirrors (private: allowed here only, until it has a
 # public name).
-from jaxmpc.solvers._acceptance import accept
+from jaxmpc.solvers import accept
 from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 from jaxmpc.solvers.settings import NO_BOUND, ROUNDOFF_EPS, TOL_FLOOR_EPS, floor_tol
 
 ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.xdist_group("test_qp")
+
+
+def drop_huge_bounds(qp):
+    """Bounds of magnitude >= 1e20 as none (the contract's rule, written here again)."""
+    big = 1e20
+    lower = lambda b: jnp.where(b <= -big, -jnp.inf, b)  # noqa: E731
+    upper = lambda b: jnp.where(b >= big, jnp.inf, b)  # noqa: E731
+    return qp._replace(l=lower(qp.l), u=upper(qp.u), lb=lower(qp.lb), ub=upper(qp.ub))
 
 
 def test_kernels_are_built():
@@ -188,7 +195,7 @@ def test_dual_active_set_against_clarabel(gen):
     the OCP's cumulative rows (ocp_qps): the kernel is accepted and optimal."""
     d = gen(12)
     for b in range(12):
-        qp = _scaling.drop_huge_bounds(to_qp(d, b))
+        qp = drop_huge_bounds(to_qp(d, b))
         ws = kernel(qp, tol=1e-9)
         assert ws.ok and ws.status == QPStatus.SOLVED, f"instance {b}: kernel rejected"
         z_ref = clarabel_solve(*(d[k][b] for k in KEYS))
@@ -206,12 +213,12 @@ def test_dual_active_set_against_clarabel(gen):
 @needs_native
 def test_unfinished_kernel_is_rejected_like_the_jax_check():
     """Stopped after one added side, the kernel's answer is infeasible: its check (C++,
-    qp_check.h) says so, as the JAX acceptance test (`_acceptance.accept`) does, with the same
+    qp_check.h) says so, as the JAX acceptance test (`jaxmpc.solvers.accept`) does, with the same
     primal and dual residuals."""
     d = ocp_qps(4, seed=5)
     rejected = 0
     for b in range(4):
-        qp = _scaling.drop_huge_bounds(to_qp(d, b))
+        qp = drop_huge_bounds(to_qp(d, b))
         full = kernel(qp, tol=1e-9)
         active = int(jnp.sum(full.act_lo) + jnp.sum(full.act_hi))
         if active < 3:
@@ -326,7 +333,7 @@ def test_loose_bound_loosens_no_other_row(loose):
     qp = box_qp(3, lb=[0.5, -loose, -1.0], ub=[2.0, 1.0, 1.0])
     early = raw(qp, max_iter=0)
     assert not early.ok and early.status == QPStatus.MAX_ITER
-    assert not bool(check(_scaling.drop_huge_bounds(qp), early.z, early.y).ok)
+    assert not bool(check(drop_huge_bounds(qp), early.z, early.y).ok)
     full = raw(qp)
     assert full.ok and full.status == QPStatus.SOLVED
     np.testing.assert_allclose(full.z, [0.5, 0.0, 0.0], atol=1e-12)
@@ -344,7 +351,7 @@ def test_infeasible_with_a_huge_box_is_not_accepted():
     out = raw(qp)
     assert not out.ok and out.status != QPStatus.SOLVED
     assert out.residuals[1] >= 1.0 - 1e-12  # the primal residual: at least the gap
-    assert not bool(check(_scaling.drop_huge_bounds(qp), out.z, out.y).ok)
+    assert not bool(check(drop_huge_bounds(qp), out.z, out.y).ok)
 
 
 @needs_native

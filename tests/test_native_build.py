@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxmpc.native import _library
+from jaxmpc.native import library
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,12 +74,12 @@ def test_build_without_a_compiler(tmp_path):
 def fresh_loader(monkeypatch):
     """A loader that loads again (and afterwards the state it had: the registered kernels
     of this process are not registered a second time)."""
-    state, counts = _library._state, dict(_library.registrations)
-    _library._state = None
+    state, counts = library._state, dict(library.registrations)
+    library._state = None
     yield monkeypatch
-    _library._state = state
-    _library.registrations.clear()
-    _library.registrations.update(counts)
+    library._state = state
+    library.registrations.clear()
+    library.registrations.update(counts)
 
 
 def test_truncated_library_is_a_warning(tmp_path, fresh_loader):
@@ -87,10 +87,10 @@ def test_truncated_library_is_a_warning(tmp_path, fresh_loader):
     bad.write_bytes(b"\x7fELF" + bytes(range(256)) * 4)  # an ELF magic, then garbage
     fresh_loader.setenv("JAXMPC_NATIVE_LIBRARY", str(bad))
     with pytest.warns(RuntimeWarning, match="could not load") as caught:
-        assert not _library.available()
-        assert not _library.available(np.float32)
+        assert not library.available()
+        assert not library.available(np.float32)
     assert len(caught) == 1  # one warning, not one per call
-    s = _library.status()
+    s = library.status()
     assert s.built and not s.loaded and s.enabled and s.path == str(bad)
     assert "OSError" in s.reason
 
@@ -102,20 +102,20 @@ def test_library_without_the_kernels_is_a_warning(fresh_loader):
     other = _ctypes.__file__
     fresh_loader.setenv("JAXMPC_NATIVE_LIBRARY", other)
     with pytest.warns(RuntimeWarning, match="jaxmpc_condense_f32"):
-        assert not _library.available()
-    assert "AttributeError" in _library.status().reason
+        assert not library.available()
+    assert "AttributeError" in library.status().reason
 
 
 def test_missing_library_and_switched_off(tmp_path, fresh_loader):
     fresh_loader.setenv("JAXMPC_NATIVE_LIBRARY", str(tmp_path / "none.so"))
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # absent: no warning, a reason
-        assert not _library.available()
-    s = _library.status()
+        assert not library.available()
+    s = library.status()
     assert not s.built and not s.loaded and "does not exist" in s.reason
-    _library._state = None
+    library._state = None
     fresh_loader.setenv("JAXMPC_NATIVE", "0")
-    s = _library.status()
+    s = library.status()
     assert not s.loaded and not s.enabled and s.reason == "JAXMPC_NATIVE=0"
 
 
@@ -123,7 +123,7 @@ THREADS = textwrap.dedent(
     """
     import threading
     from jaxmpc import native
-    from jaxmpc.native import _library
+    from jaxmpc.native import library
     barrier = threading.Barrier(8)
     results = []
 
@@ -138,9 +138,9 @@ THREADS = textwrap.dedent(
         t.join()
     assert results == [True] * 8, results
     assert native.status().loaded
-    print(sorted(_library.registrations.items()))
-    assert len(_library.registrations) == 4, _library.registrations
-    assert set(_library.registrations.values()) == {1}, _library.registrations
+    print(sorted(library.registrations.items()))
+    assert len(library.registrations) == 4, library.registrations
+    assert set(library.registrations.values()) == {1}, library.registrations
     print("THREADS OK")
     """
 )
@@ -148,7 +148,7 @@ THREADS = textwrap.dedent(
 
 def test_threads_register_each_kernel_once():
     """8 threads ask at once (a fresh process): each FFI target is registered once."""
-    if not _library.available():
+    if not library.available():
         pytest.skip("jaxmpc.native is not built here")
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env.pop("JAXMPC_NATIVE_LIBRARY", None)

@@ -294,6 +294,9 @@ def test_certificate_tests_against_closed_form():
     C2 = jnp.asarray([[1.0, 0.0], [0.0, 0.0]])
     assert bool(primal_certificate(C2, lo2, hi, jnp.asarray([-1.0, 0.0, 1.0, 0.0])))
     assert not bool(primal_certificate(C2, lo2.at[0].set(0.5), hi, jnp.asarray([-1.0, 0, 1, 0])))
+    # A ray whose residual A'y the box can absorb: z1 >= 0.5 is feasible in the box, though
+    # y = -e_row has a negative support (what the reach over the box rules out).
+    assert not bool(primal_certificate(C2, lo2.at[0].set(0.5), hi, jnp.asarray([-1.0, 0, 0, 0])))
     H, g = jnp.zeros((2, 2)), jnp.asarray([-1.0, 0.0])
     lo3 = jnp.asarray([-jnp.inf, -jnp.inf, 0.0, -1.0])
     hi3 = jnp.asarray([jnp.inf, jnp.inf, jnp.inf, 1.0])

@@ -131,15 +131,19 @@ def _degenerate(rng):
 def _lp_degenerate(rng):
     """An LP at a degenerate vertex with redundant rows (the hard LP-like class of public QP
     sets): half the rows are nonnegative combinations of the others, every row is active at
-    the optimum, only the first half carries multipliers."""
-    z0 = rng.uniform(-0.5, 0.5, N)
+    the optimum (a vertex, the other variables at their box bounds), only the first half of
+    the rows carries multipliers."""
     h = M // 2
+    z0 = rng.uniform(-0.5, 0.5, N)
+    side = np.where(rng.random(N - h) < 0.5, -1.0, 1.0)
+    z0[h:] = 2.0 * side  # the other variables at their box bounds, with multipliers
     C = np.zeros((M, N))
     C[:h] = rng.normal(size=(h, N))
     C[h:] = rng.uniform(0.0, 1.0, size=(M - h, h)) @ C[:h]
     cz = C @ z0
     y = np.concatenate([rng.uniform(0.1, 1.0, h), np.zeros(M - h)])
-    g = -C.T @ y
+    y_box = np.concatenate([np.zeros(h), side * rng.uniform(0.1, 1.0, N - h)])
+    g = -C.T @ y - y_box
     return dict(H=np.zeros((N, N)), g=g, C=C, l=np.full(M, -np.inf), u=cz,
                 lb=np.full(N, -2.0), ub=np.full(N, 2.0))  # fmt: skip
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxmpc._jacobi import max_eigenvalue
 from jaxmpc.arm import model as arm
 from jaxmpc.dynamics import euler
+from jaxmpc.jacobi import max_eigenvalue
 from jaxmpc.linearize import linearize
 from jaxmpc.solvers.lqr import solve_dare
 from jaxmpc.tube import (

@@ -28,6 +28,6 @@ The kernel's answer is judged by the acceptance test of `jaxmpc.solve_qp` in C++
 output is a `jaxmpc.QPStatus` code, SOLVED only where that test passed (``src/qp_status.h``).
 """
 
-from ._library import NativeStatus, available, set_threads, status, target, threads
+from .library import NativeStatus, available, set_threads, status, target, threads
 
 __all__ = ["NativeStatus", "available", "set_threads", "status", "target", "threads"]

@@ -48,7 +48,8 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.linalg import cho_solve
 
-from . import _acceptance
+import jaxmpc.solvers._acceptance as _acceptance
+
 from ._contract import MethodResult
 from .settings import dtype_settings, floor_tol
 from .status import QPStatus

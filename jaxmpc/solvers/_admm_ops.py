@@ -19,7 +19,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import _acceptance
+import jaxmpc.solvers._acceptance as _acceptance
+
+from .settings import dtype_settings
 
 Array = jax.Array
 HIGHEST = lax.Precision.HIGHEST
@@ -194,7 +196,7 @@ def correct_active(sp: Scaled, act_lo, act_hi, x, y):
     """The interior point's retry rule: add the sides that ``x`` violates, drop the active
     sides whose multiplier ``y`` has the wrong sign (equality rows stay)."""
     Ax = A_mv(sp, x)
-    tol = 100.0 * jnp.finfo(x.dtype).eps * (1.0 + jnp.max(jnp.abs(Ax)))
+    tol = dtype_settings(x.dtype).roundoff * (1.0 + jnp.max(jnp.abs(Ax)))
     eq = sp.lo == sp.hi
     over, under = Ax - sp.hi > tol, sp.lo - Ax > tol
     act_hi = (act_hi & ((y >= 0) | eq)) | over

@@ -42,7 +42,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import _acceptance, _active_set_iter, _scaling
+import jaxmpc.solvers._acceptance as _acceptance
+import jaxmpc.solvers._active_set_iter as _active_set_iter
+import jaxmpc.solvers._scaling as _scaling
+
 from ._contract import MethodResult
 from ._ipm_state import (  # noqa: F401  (re-exported: the status codes and setup)
     DUAL_INFEASIBLE,

@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+import jaxmpc.solvers._acceptance as _acceptance
 import jaxmpc.solvers._admm_ops as ops
 
-from . import _acceptance
 from ._contract import MethodResult
 from .settings import dtype_settings, floor_tol
 from .status import RUNNING, QPStatus
@@ -263,7 +263,7 @@ def _refine_mixed(qp, out, tol: float, opts: ADMMOptions):
     # sign: the polish's active set, weakly active rows included.
     Az = ops.A_mv(low, cast(z) / low.D)
     ys_low = low.c * y / low.E
-    lim = 100.0 * float(jnp.finfo(z.dtype).eps) * (1.0 + jnp.max(jnp.abs(Az)))
+    lim = dtype_settings(z.dtype).roundoff * (1.0 + jnp.max(jnp.abs(Az)))
     small = lim * (1.0 + jnp.max(jnp.abs(ys_low)))
     act_hi = (low.hi - Az <= lim) & (ys_low >= -small) & jnp.isfinite(low.hi)
     act_lo = (Az - low.lo <= lim) & (ys_low <= small) & jnp.isfinite(low.lo) & ~act_hi
