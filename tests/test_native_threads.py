@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_native import random_ocp
 
 from jaxmpc import native
-from jaxmpc.linearize import AffineModel
-from jaxmpc.ocp import LQOCP, condense_kernel, condense_xla
+from jaxmpc.ocp import condense_kernel, condense_xla
 
 pytestmark = [
     pytest.mark.xdist_group("test_native"),
@@ -122,35 +122,13 @@ def test_larger_problems_are_bit_identical_across_threads():
         assert_bit_identical(serial, call(*qps), "n = 48: 2 threads vs 1")
 
 
-def random_ocp(rng, N=10, nx=4, nu=2):
-    def spd(k):
-        M = rng.normal(size=(k, k))
-        return M @ M.T / k + 0.1 * np.eye(k)
-
-    A = np.eye(nx) + 0.3 * rng.normal(size=(N, nx, nx)) / np.sqrt(nx)
-    fields = dict(
-        model=AffineModel(A, rng.normal(size=(N, nx, nu)), 0.1 * rng.normal(size=(N, nx))),
-        Q=spd(nx) + 0.2 * rng.normal(size=(nx, nx)),
-        R=spd(nu),
-        P=spd(nx),
-        x0=rng.normal(size=nx),
-        x_ref=rng.normal(size=(N + 1, nx)),
-        u_ref=rng.normal(size=(N, nu)),
-        x_lower=-1 - rng.uniform(size=(N, nx)),
-        x_upper=1 + rng.uniform(size=(N, nx)),
-        u_lower=-1 - rng.uniform(size=(N, nu)),
-        u_upper=1 + rng.uniform(size=(N, nu)),
-    )
-    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), LQOCP(**fields))
-
-
 ROWS = (0, 2, 3)
 condense_batch = jax.jit(jax.vmap(lambda o: condense_kernel(o, ROWS)))
 
 
 def ocp_batch(B, seed):
     rng = np.random.default_rng(seed)
-    return jax.tree.map(lambda *x: jnp.stack(x), *[random_ocp(rng) for _ in range(B)])
+    return jax.tree.map(lambda *x: jnp.stack(x), *[random_ocp(rng, 10, 4, 2) for _ in range(B)])
 
 
 def test_condense_batch_is_bit_identical_across_threads():
