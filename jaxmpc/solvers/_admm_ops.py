@@ -1,11 +1,13 @@
 r"""Stages of the batched ADMM QP method (:mod:`jaxmpc.solvers.admm`), one problem each.
 
 Notation (see :mod:`jaxmpc.solvers.qp`): rows ``A = [C; I]`` (``p = m + n``), bounds
-``lo, hi: (p,)``. After Ruiz scaling the box rows are the diagonal ``diag(a)``, ``a: (n,)``,
-so ``A`` is never formed: ``A x = [C x; a * x]`` and ``A' w = C' w_C + a * w_B``.
+``lo, hi: (p,)``. The scaling is the library's one Ruiz equilibration
+(:func:`._scaling.equilibrate`), under which the box stays the identity rows, so ``A`` is
+never formed: ``A x = [C x; x]`` and ``A' w = C' w_C + w_B``.
 
-Scaling (OSQP's): ``H_s = c D H D``, ``g_s = c D g``, ``C_s = E_C C D``, ``a = E_B D 1``,
-``lo_s = E lo``, ``hi_s = E hi``; a solution maps back as ``z = D x``, ``y = E y_s / c``.
+Scaling: ``H_s = c D H D``, ``g_s = c D g``, ``C_s = E_C C D``, ``lo_s = E lo``,
+``hi_s = E hi`` with ``E = [E_C; 1 / D]`` (the box in the variables ``x = z / D``); a solution
+maps back as ``z = D x``, ``y = E y_s / c`` (:func:`._scaling.unscale`).
 
 Every matrix product asks for ``Precision.HIGHEST``: on recent GPUs JAX's default float32 dot
 may run in TF32 (10-bit mantissa), far too coarse for a solver's residuals.
@@ -20,6 +22,7 @@ import jax.numpy as jnp
 from jax import lax
 
 import jaxmpc.solvers._acceptance as _acceptance
+import jaxmpc.solvers._scaling as _scaling
 
 from .settings import dtype_settings
 
@@ -38,13 +41,12 @@ def mtv(M, v):
 
 
 class Scaled(NamedTuple):
-    """The scaled problem: ``H (n, n)``, ``g (n,)``, ``C (m, n)``, ``a (n,)`` box diagonal,
-    ``lo, hi (p,)``, scalings ``D (n,)``, ``E (p,)``, cost scale ``c`` (scalar)."""
+    """The scaled problem: ``H (n, n)``, ``g (n,)``, ``C (m, n)``, ``lo, hi (p,)``, scalings
+    ``D (n,)``, ``E (p,)`` (``E[m:] = 1 / D``), cost scale ``c`` (scalar)."""
 
     H: Array
     g: Array
     C: Array
-    a: Array
     lo: Array
     hi: Array
     D: Array
@@ -69,38 +71,32 @@ def sanitize(qp):
     return 0.5 * (H + H.T), fin(g), fin(C), lo, hi, bad, trivial
 
 
-def _inv_sqrt_norm(v):
-    v = jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
-    return 1.0 / jnp.sqrt(v)
+def _as_qp(qp, H, g, C, lo, hi):
+    m = C.shape[0]
+    return qp._replace(H=H, g=g, C=C, l=lo[:m], u=hi[:m], lb=lo[m:], ub=hi[m:])
 
 
-def ruiz(H, g, C, lo, hi, iters: int) -> Scaled:
-    """Ruiz equilibration of the KKT matrix ``[[H, A'], [A, 0]]`` (inf-norms, ``iters``
-    sweeps), then one cost scale ``c`` (OSQP's rule)."""
-    n, m = g.shape[0], C.shape[0]
-    dtype = g.dtype
+def ruiz(qp, H, g, C, lo, hi, iters: int) -> Scaled:
+    """The scaled problem of the sanitized data ``(H, g, C, lo, hi)`` (:func:`sanitize` of
+    ``qp``, whose type carries them): :func:`._scaling.equilibrate` with ``iters`` Ruiz steps."""
+    return _scaled(*_scaling.equilibrate(_as_qp(qp, H, g, C, lo, hi), iters))
 
-    def sweep(_, carry):
-        H, C, a, D, E = carry
-        col = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(H), axis=0), jnp.abs(a)), 0.0)
-        if m:
-            col = jnp.maximum(col, jnp.max(jnp.abs(C), axis=0))
-            row_c = jnp.max(jnp.abs(C), axis=1)
-        else:
-            row_c = jnp.zeros((0,), dtype)
-        d = _inv_sqrt_norm(col)
-        e = _inv_sqrt_norm(jnp.concatenate([row_c, jnp.abs(a)]))
-        H = d[:, None] * H * d[None, :]
-        C = e[:m, None] * C * d[None, :]
-        a = e[m:] * a * d
-        return H, C, a, D * d, E * e
 
-    init = (H, C, jnp.ones((n,), dtype), jnp.ones((n,), dtype), jnp.ones((m + n,), dtype))
-    H, C, a, D, E = lax.fori_loop(0, iters, sweep, init)
-    g = D * g
-    cost = jnp.maximum(jnp.mean(jnp.max(jnp.abs(H), axis=0)), jnp.max(jnp.abs(g), initial=0.0))
-    c = 1.0 / jnp.where(cost < 1e-4, 1.0, jnp.minimum(cost, 1e4))
-    return Scaled(c * H, c * g, C, a, E * lo, E * hi, D, E, c)
+def rescale(qp, H, g, C, lo, hi, like: Scaled) -> Scaled:
+    """The sanitized data scaled, in its own dtype, by the scaling of ``like`` (found in
+    another precision: the mixed mode of :func:`jaxmpc.solvers.admm.solve`)."""
+    m = C.shape[0]
+    sc = _scaling.Scaling(like.D, like.E[:m], like.c)
+    sc = _scaling.Scaling(*(a.astype(g.dtype) for a in sc))
+    return _scaled(_scaling.apply(_as_qp(qp, H, g, C, lo, hi), sc), sc)
+
+
+def _scaled(sqp, sc: _scaling.Scaling) -> Scaled:
+    """:class:`Scaled` of a scaled ``QP`` ``sqp`` and its :class:`._scaling.Scaling` ``sc``."""
+    lo = jnp.concatenate([sqp.l, sqp.lb])
+    hi = jnp.concatenate([sqp.u, sqp.ub])
+    E = jnp.concatenate([sc.row, 1.0 / sc.col])
+    return Scaled(sqp.H, sqp.g, sqp.C, lo, hi, sc.col, E, sc.cost)
 
 
 def spd_inverse(K, method: str = "cholesky"):
@@ -132,7 +128,7 @@ def spd_inverse(K, method: str = "cholesky"):
 def admm_matrix(sp: Scaled, rho, sigma, method: str):
     """``(H + sigma I + C' diag(rho_C) C + diag(rho_B a^2))^{-1}``, ``rho: (p,)``."""
     m = sp.C.shape[0]
-    K = sp.H + jnp.diag(sigma + rho[m:] * sp.a**2)
+    K = sp.H + jnp.diag(sigma + rho[m:])
     if m:
         K = K + jnp.matmul(sp.C.T * rho[:m], sp.C, precision=HIGHEST)
     return spd_inverse(0.5 * (K + K.T), method)
@@ -147,12 +143,12 @@ def row_rho(lo, hi, rho):
 
 
 def A_mv(sp: Scaled, x):
-    return jnp.concatenate([mv(sp.C, x), sp.a * x])
+    return jnp.concatenate([mv(sp.C, x), x])
 
 
 def At_mv(sp: Scaled, w):
     m = sp.C.shape[0]
-    return mtv(sp.C, w[:m]) + sp.a * w[m:]
+    return mtv(sp.C, w[:m]) + w[m:]
 
 
 def unscale(sp: Scaled, x, y):
@@ -241,11 +237,11 @@ def kkt_solve(sp: Scaled, op: KKTOperator, r1, r2):
     m = sp.C.shape[0]
     aC, aB = op.act[:m], op.act[m:]
     free = 1.0 - aB
-    dx_fix = aB * r2[m:] / sp.a
+    dx_fix = aB * r2[m:]
     rf = free * (r1 - mv(sp.H, dx_fix))
     dyC = mv(op.Si, mv(op.CHi, rf) - aC * (r2[:m] - mv(sp.C, dx_fix))) if m else r2[:0]
     dx = free * mv(op.Hi, rf - mtv(op.Ca, dyC)) + dx_fix
-    dyB = aB * (r1 - mv(sp.H, dx) - mtv(sp.C, aC * dyC)) / sp.a
+    dyB = aB * (r1 - mv(sp.H, dx) - mtv(sp.C, aC * dyC))
     return dx, jnp.concatenate([aC * dyC, dyB])
 
 

@@ -58,8 +58,9 @@ def drop_huge_bounds(qp):
     return qp._replace(l=lower(qp.l), u=upper(qp.u), lb=lower(qp.lb), ub=upper(qp.ub))
 
 
-def equilibrate(qp):
-    """``(scaled qp, Scaling)``; ``qp`` is a ``solvers.qp.QP`` with huge bounds dropped."""
+def equilibrate(qp, iters: int = _RUIZ_ITERS):
+    """``(scaled qp, Scaling)``; ``qp`` is a ``solvers.qp.QP`` with huge bounds dropped;
+    ``iters``: static number of Ruiz steps (the interior point method takes the default)."""
     H, g, C = qp.H, qp.g, qp.C
     n, m = g.shape[0], C.shape[0]
     dtype = g.dtype
@@ -76,22 +77,30 @@ def equilibrate(qp):
         row = jnp.max(Cs, axis=1, initial=0.0)
         return D * _norm_scale(col), E * _norm_scale(row)
 
-    D, E = lax.fori_loop(0, _RUIZ_ITERS, step, (jnp.ones((n,), dtype), jnp.ones((m,), dtype)))
+    D, E = lax.fori_loop(0, iters, step, (jnp.ones((n,), dtype), jnp.ones((m,), dtype)))
     Hs = D[:, None] * H * D[None, :]
     h_col = jnp.mean(jnp.max(jnp.abs(jnp.where(ok, Hs, 0.0)), axis=0))
     g_max = jnp.max(jnp.abs(jnp.where(jnp.isfinite(g), D * g, 0.0)))
     cost = 1.0 / jnp.clip(jnp.maximum(h_col, g_max), *_CLIP)
     cost = jnp.where(jnp.maximum(h_col, g_max) > 0, cost, 1.0)
-    scaled = qp._replace(
+    sc = Scaling(D, E, cost)
+    return apply(qp, sc), sc
+
+
+def apply(qp, sc: Scaling):
+    """``qp`` in the scaled variables of ``sc`` (what :func:`equilibrate` returns first); a
+    scaling found in one precision applies to the data in another (cast ``sc`` first)."""
+    D, E, cost = sc
+    Hs = D[:, None] * qp.H * D[None, :]
+    return qp._replace(
         H=cost * Hs,
-        g=cost * D * g,
-        C=E[:, None] * C * D[None, :],
+        g=cost * D * qp.g,
+        C=E[:, None] * qp.C * D[None, :],
         l=E * qp.l,
         u=E * qp.u,
         lb=qp.lb / D,
         ub=qp.ub / D,
     )
-    return scaled, Scaling(D, E, cost)
 
 
 def scale_warm(sc: Scaling, z, y, y_box):

@@ -5,13 +5,14 @@ interior point method (:mod:`jaxmpc.solvers.qp`); chosen by ``solve_qp(qp, metho
 Written for one problem: ``jax.vmap`` batches it, and a batch then costs matrix-vector products
 per iteration, not factorizations, which is what a GPU does fast.
 
-Algorithm (Stellato et al., OSQP, 2020), on the Ruiz-scaled problem (:mod:`._admm_ops`):
+Algorithm (Stellato et al., OSQP, 2020), on the problem scaled by the library's one Ruiz
+equilibration (:func:`._scaling.equilibrate`, with ``scaling_iters`` steps; :mod:`._admm_ops`):
 
 * setup: ``M = (H + sigma I + A' diag(rho) A)^{-1}`` explicitly, one SPD inverse (per rho);
 * iteration (relaxation ``alpha``):
   ``x~ = M (sigma x - g + A'(rho z - y))``, ``z~ = A x~``, ``x <- alpha x~ + (1 - alpha) x``,
   ``z <- clip(alpha z~ + (1 - alpha) z + y / rho, lo, hi)``, ``y <- y + rho (... - z)``:
-  three matrix-vector products (``M``, ``C``, ``C'``), the box rows being diagonal;
+  three matrix-vector products (``M``, ``C``, ``C'``), the box rows being the identity;
 * every ``check_every`` iterations (one ``lax.while_loop`` step): the KKT check of the iterate;
   a polish (gated by OSQP's relative residual test at ``eps_admm`` if set) (the exact solve of
   the equality QP on the identified active set, :func:`._admm_ops.polish`); OSQP's primal and
@@ -245,20 +246,9 @@ def _refine_mixed(qp, out, tol: float, opts: ADMMOptions):
     H, g, C, lo, hi, _, _ = ops.sanitize(qp)
     convex = _acceptance.is_convex(H)
     cast = lambda a: a.astype(z.dtype)  # noqa: E731
-    low = ops.ruiz(*map(cast, (H, g, C, lo, hi)), opts.scaling_iters)
-    D, E, c = (low.D.astype(dtype), low.E.astype(dtype), low.c.astype(dtype))
-    m = C.shape[0]
-    sp = ops.Scaled(
-        c * D[:, None] * H * D[None, :],
-        c * D * g,
-        E[:m, None] * C * D[None, :],
-        E[m:] * D,
-        E * lo,
-        E * hi,
-        D,
-        E,
-        c,
-    )
+    low = ops.ruiz(jax.tree.map(cast, qp), *map(cast, (H, g, C, lo, hi)), opts.scaling_iters)
+    sp = ops.rescale(qp, H, g, C, lo, hi, low)
+    D, E, c = sp.D, sp.E, sp.c
     # Rows at a bound (to the lower precision's tolerance) with a multiplier not of the wrong
     # sign: the polish's active set, weakly active rows included.
     Az = ops.A_mv(low, cast(z) / low.D)
@@ -304,7 +294,7 @@ def _solve(qp, warm_start, max_iter: int, tol: float, opts: ADMMOptions):
     eps_admm = jnp.inf if opts.eps_admm is None else max(float(opts.eps_admm), tol)
     eps_inf = max(dtype_settings(dtype).eps_inf, tol)
     convex = _acceptance.is_convex(H)
-    sp = ops.ruiz(H, g, C, lo, hi, opts.scaling_iters)
+    sp = ops.ruiz(qp, H, g, C, lo, hi, opts.scaling_iters)
     rho = jnp.asarray(opts.rho, dtype)
     M = ops.admm_matrix(sp, ops.row_rho(sp.lo, sp.hi, rho), opts.sigma, opts.inverse)
     if warm_start is None:
