@@ -70,7 +70,7 @@ def tick_eta_w_max(spec, params, x0, delay: int):
     Acl = jnp.concatenate([gap.A + gap.B @ K_gap, model.A + model.B @ K])
     rows = spec.nonlinear_rows
     nx = spec.nx
-    projection = None if rows is None else jnp.eye(nx, dtype=Acl.dtype)[jnp.asarray(rows)]
+    projection = None if rows is None else jnp.eye(nx, dtype=Acl.dtype)[np.asarray(rows, np.int64)]
     K_norm = jnp.maximum(jnp.linalg.norm(K, ord=2), jnp.linalg.norm(K_gap, ord=2))
     curvature = closed_loop_curvature(params.curvature, K_norm)
     tube = robust_tube(Acl, params.eta_w, params.eta_H, K_norm, projection, curvature)

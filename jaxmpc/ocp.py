@@ -58,6 +58,11 @@ def check_ocp(ocp: LQOCP) -> None:
     if A.ndim != 3 or A.shape[1] != A.shape[2]:
         raise ValueError(f"model.A must have shape (N, nx, nx), got {A.shape}")
     N, nx, _ = A.shape
+    if N < 1 or nx < 1:
+        raise ValueError(
+            f"model.A: expected a horizon N >= 1 and nx >= 1 states (shape (N, nx, nx)), "
+            f"got {A.shape}"
+        )
     if B.ndim != 3 or B.shape[:2] != (N, nx):
         raise ValueError(f"model.B must have shape ({N}, {nx}, nu), got {B.shape}")
     nu = B.shape[2]
@@ -124,7 +129,7 @@ def condense_xla(ocp: LQOCP, rows: tuple[int, ...]) -> QP:
     Rbar_U = (ocp.u_ref @ ocp.R.T).reshape(-1)
     dx = (X_free - ocp.x_ref[1:]).reshape(-1)
     g = 2.0 * (WS.T @ dx - Rbar_U)
-    idx = jnp.asarray(rows)
+    idx = np.asarray(rows, np.int64)  # static; integer even where `rows` is empty
     C = S[:, idx].reshape(N * len(rows), N * nu)
     l = (ocp.x_lower[:, idx] - X_free[:, idx]).reshape(-1)
     u = (ocp.x_upper[:, idx] - X_free[:, idx]).reshape(-1)

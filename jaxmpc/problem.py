@@ -300,6 +300,10 @@ def check_model(name, model, nx: int, nu: int, model_params, dtype) -> None:
 
 def check_problem(bounds, Q, R, horizon, delta, eta_1, samples, seed, nx, nu) -> None:
     """Bounds ordered, weights of the right shape and definiteness, static sizes."""
+    for name, n in (("x_lower", nx), ("u_lower", nu)):
+        if n < 1:
+            what = "state (nx" if name[0] == "x" else "input (nu"
+            raise ValueError(f"{name}: expected at least one {what} = len({name}) >= 1), got {n}")
     checks.ordered("x_lower", bounds[0], "x_upper", bounds[1])
     checks.ordered("u_lower", bounds[2], "u_upper", bounds[3], allow_inf=False)
     for name, value in (("x_upper", bounds[1]), ("u_upper", bounds[3])):

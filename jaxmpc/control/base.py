@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import _checks as checks
 from ..ocp import shift_solution
@@ -243,5 +244,5 @@ def _tube_violated(spec: MPCSpec, x, nominal, radius, missing, has_tube: bool):
     if not has_tube:
         return jnp.bool_(False)
     rows = spec.nonlinear_rows if spec.nonlinear_rows is not None else tuple(range(spec.nx))
-    deviation = jnp.linalg.norm((x - nominal)[jnp.asarray(rows)])
+    deviation = jnp.linalg.norm((x - nominal)[np.asarray(rows, np.int64)])
     return ~missing & (deviation > radius * (1.0 + 1e-9) + 1e-12)

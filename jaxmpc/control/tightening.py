@@ -38,6 +38,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..linearize import AffineModel, linearize_trajectory
 from ..ocp import Prediction
@@ -106,7 +107,7 @@ def tightening(
     gap_xs, gap_us = gap
     m = gap_us.shape[0]
     dtype = plan_model.A.dtype
-    rows = jnp.asarray(spec.state_rows)
+    rows = _index(spec.state_rows)
     zeros_x, zeros_u = jnp.zeros((N, nx), dtype), jnp.zeros((N, nu), dtype)
     no_claim = (jnp.bool_(True), jnp.bool_(False))
     if tube == "none":
@@ -143,7 +144,7 @@ def tightening(
 def _estimated(spec, params, Acl, directions, bounded, K, K_gap):
     """The robust tube (remainder fixed point) and its support tightening."""
     nx, dtype = spec.nx, Acl.dtype
-    projection = None if len(bounded) == nx else jnp.eye(nx, dtype=dtype)[jnp.asarray(bounded)]
+    projection = None if len(bounded) == nx else jnp.eye(nx, dtype=dtype)[_index(bounded)]
     K_norm = jnp.maximum(jnp.linalg.norm(K, ord=2), jnp.linalg.norm(K_gap, ord=2))
     curvature = closed_loop_curvature(params.curvature, K_norm)
     args = (params.eta_w, params.eta_H, K_norm)
@@ -158,12 +159,12 @@ def _proven(params, Acl, directions, bounded, linear, m):
     rows' Jacobian is the same at every stage and each phase has one gain, so the block is
     one matrix over the `m` gap stages and one over the plan's (`tube.two_phase_support`; stages
     `0` and `m` stand for them)."""
-    index = jnp.asarray(linear)
+    index = _index(linear)
     G, F = (Acl[j][index][:, index] for j in (0, m))
     projection = None
     if tuple(bounded) != tuple(linear):
         projection = jnp.eye(len(linear), dtype=Acl.dtype)[
-            jnp.asarray([linear.index(r) for r in bounded])
+            _index([linear.index(r) for r in bounded])
         ]
     N = Acl.shape[0] - m
     bound, h = two_phase_support(G, F, m, N, params.eta_w, directions[:, index], projection)
@@ -177,8 +178,8 @@ def is_decoupled(models, gains, linear) -> jax.Array:
     and the rows' Jacobian `(A[:, linear, linear], B[:, linear])` equal at every stage (a
     necessary condition for affine rows)."""
     nx = models[0].A.shape[-1]
-    index = jnp.asarray(linear)
-    other = jnp.asarray([i for i in range(nx) if i not in linear], int)
+    index = _index(linear)
+    other = _index([i for i in range(nx) if i not in linear])
     A = jnp.concatenate([md.A for md in models])[:, index]
     B = jnp.concatenate([md.B for md in models])[:, index]
     ok = jnp.all(A[:, :, other] == 0.0)
@@ -186,3 +187,9 @@ def is_decoupled(models, gains, linear) -> jax.Array:
         ok &= jnp.all(G[:, other] == 0.0)
     ok &= jnp.all(A[:, :, index] == A[:1, :, index]) & jnp.all(B == B[:1])
     return ok
+
+
+def _index(rows) -> np.ndarray:
+    """Static row indices as an integer array (`int64` even for no rows: `jnp.asarray(())` is
+    a float array, which JAX refuses as an index)."""
+    return np.asarray(tuple(rows), np.int64)
