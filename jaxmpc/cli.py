@@ -140,10 +140,29 @@ def _add_validation_commands(sub):
     mjx.set_defaults(func="cmd_mjx")
 
 
+class _Version(argparse.Action):
+    """`jaxmpc --version`: the version and whether the native CPU kernels are in use (and
+    why not), from `jaxmpc.native.status()`; computed only when asked (it imports JAX)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=default, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import jaxmpc
+
+        s = jaxmpc.native.status()
+        native = f"loaded ({s.path})" if s.loaded else f"not in use: {s.reason}"
+        print(f"jaxmpc {jaxmpc.__version__}\nnative kernels: {native}")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `jaxmpc` argument parser (every subcommand)."""
     parser = argparse.ArgumentParser(
         prog="jaxmpc", description="Robust tube-based delay-free MPC: the paper's experiments."
+    )
+    parser.add_argument(
+        "--version", action=_Version, help="the version and the native kernels' status"
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_paper_commands(sub)

@@ -137,11 +137,18 @@ def test_setup_without_state_rows(unbounded):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("which", ["ideal", "time-triggered", "smooth"])
+@pytest.mark.parametrize(
+    "which, native",
+    [("ideal", "native"), ("time-triggered", "native"), ("smooth", "native"),
+     ("smooth", "pure-jax")],
+    indirect=["native"],
+)  # fmt: skip
 def test_controllers_without_state_rows(native, unbounded, which):
     """Every controller's `init` and closed loop with only input bounds: SOLVED every solve,
     inputs in their bounds, the state moves to the goal; the ideal MPC's first input is the
-    OCP's input-box minimizer (terminal weight `spec.lqr`'s `P`, as the controllers take it)."""
+    OCP's input-box minimizer (terminal weight `spec.lqr`'s `P`, as the controllers take it).
+    The pure-JAX path once (the smooth MPC: its tightening and condensing; about 10 s a
+    controller, so not every pair)."""
     spec, params = unbounded.spec, unbounded.params
     controller = {
         "ideal": lambda: jaxmpc.ideal_mpc(spec),
@@ -195,3 +202,19 @@ def test_setup_rejects_empty_sizes(nx, nu, horizon, name):
             u_lower=-jnp.ones(nu), u_upper=jnp.ones(nu), Q=jnp.eye(nx), R=jnp.eye(nu),
             horizon=horizon, delta=0.1, mismatch=0.0, eta_H=0.0, curvature=jnp.zeros(3),
         )  # fmt: skip
+
+
+# The native kernels' status at the command line ---------------------------------------
+
+
+def test_version_prints_native_status(native, capsys):
+    """`jaxmpc --version` says whether the kernels are in use, and why not."""
+    from jaxmpc import cli
+
+    with pytest.raises(SystemExit) as done:
+        cli.main(["--version"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"jaxmpc {jaxmpc.__version__}\n")
+    expected = "native kernels: loaded (" if native == "native" else "not in use: JAXMPC_NATIVE=0"
+    assert expected in out, out
