@@ -218,3 +218,95 @@ def test_version_prints_native_status(native, capsys):
     assert out.startswith(f"jaxmpc {jaxmpc.__version__}\n")
     expected = "native kernels: loaded (" if native == "native" else "not in use: JAXMPC_NATIVE=0"
     assert expected in out, out
+
+
+# Under jit: values the eager checks would refuse --------------------------------------
+
+U_SAFE = 0.1
+CASES = {  # name: (eta_w, u_lower, u_upper)
+    "valid": (1e-3, -0.5, 0.5),
+    "eta_w < 0": (-1e-3, -0.5, 0.5),
+    "eta_w NaN": (float("nan"), -0.5, 0.5),
+    "eta_w inf": (INF, -0.5, 0.5),
+    "u_lower > u_upper": (1e-3, 0.5, -0.5),
+    "u_upper NaN": (1e-3, -0.5, float("nan")),
+}
+
+
+@pytest.fixture(scope="module")
+def bounded():
+    return _problem(x_bound=5.0, horizon=4, u_safe=jnp.array([U_SAFE]))
+
+
+@pytest.mark.slow
+def test_paper_tube_and_input_guard_under_jit(native, bounded):
+    """One jitted, vmapped closed loop of the smooth MPC with the paper's tube over the
+    `CASES` (about 10 s a path). A negative or non-finite `eta_w` is TUBE_UNSETTLED at every
+    solve and the plan is the fallback (it used to be SOLVED with loosened bounds); with
+    inconsistent or NaN input bounds every applied input is exactly `u_safe`, flagged
+    `bounds_invalid` (it used to be `clip(u, lo, hi) = hi`, outside the bounds); with valid
+    values, or only a bad `eta_w`, every input is inside its bounds and every solve of the
+    valid case SOLVED."""
+    spec, params = bounded.spec, bounded.params
+    controller = jaxmpc.smooth_mpc(spec, 2, tube="paper")
+    plant = jaxmpc.additive_plant(double_integrator, 2, 1)
+    eta, lo, hi = (jnp.asarray(v) for v in zip(*CASES.values(), strict=True))
+    w = jnp.zeros((6, 2))
+
+    def run(e, a, b):
+        p = params._replace(eta_w=e, u_lower=a[None], u_upper=b[None])
+        traj = jaxmpc.simulate(controller, plant, jnp.zeros(2), w, p)
+        return traj.info, traj.us[:, 0]
+
+    info, us = jax.tree.map(np.asarray, jax.jit(jax.vmap(run))(eta, lo, hi))
+    names = list(CASES)
+    solved = info.solved[0]
+    status = {n: set(info.status[i][solved].tolist()) for i, n in enumerate(names)}
+    SOLVED, UNSETTLED = int(jaxmpc.OCPStatus.SOLVED), int(jaxmpc.OCPStatus.TUBE_UNSETTLED)
+    assert status["valid"] == {SOLVED}
+    for i, n in enumerate(names):
+        if n.startswith("eta_w "):
+            assert status[n] == {UNSETTLED}, n
+            assert np.all(info.fallback[i][solved]), n
+            assert not np.any(info.bounds_invalid[i]), n
+    assert not np.any(info.bounds_invalid[0])
+    for i, n in enumerate(names):
+        if n in ("u_lower > u_upper", "u_upper NaN"):
+            assert np.all(info.bounds_invalid[i]), n
+            np.testing.assert_array_equal(us[i], U_SAFE, err_msg=n)
+        else:
+            assert np.all(np.abs(us[i]) <= 0.5 + 1e-12), (n, us[i])
+
+
+def test_safe_input_never_leaves_consistent_bounds():
+    """`control.safe_input` on random inputs (huge, NaN, inf among them) and random bounds:
+    inside them whenever they are consistent, `u_safe` (finite) where they are not."""
+    from jaxmpc.control import safe_input
+
+    rng = np.random.default_rng(0)
+    axes = jaxmpc.MPCParams(*([None] * 11))._replace(u_lower=0, u_upper=0, u_safe=0)
+    guard = jax.jit(jax.vmap(safe_input, in_axes=(0, axes)))
+    n, nu = 400, 3
+    u = rng.normal(size=(n, nu)) * 10.0 ** rng.integers(-2, 8, size=(n, 1))
+    u[rng.random((n, nu)) < 0.1] = np.nan
+    u[rng.random((n, nu)) < 0.05] = np.inf
+    lo, hi = -np.abs(rng.normal(size=(n, nu))), np.abs(rng.normal(size=(n, nu)))
+    swap = rng.random((n, nu)) < 0.1
+    lo[swap], hi[swap] = hi[swap], lo[swap]
+    lo[rng.random((n, nu)) < 0.05] = np.nan
+    hi[rng.random((n, nu)) < 0.05] = -np.inf
+    u_safe = rng.normal(size=(n, nu)) * 0.1
+    u_safe[rng.random((n, nu)) < 0.05] = np.nan
+    params = jaxmpc.MPCParams(*([None] * 11))._replace(
+        u_lower=jnp.asarray(lo), u_upper=jnp.asarray(hi), u_safe=jnp.asarray(u_safe)
+    )
+    out, saturated, nonfinite, invalid = (np.asarray(v) for v in guard(jnp.asarray(u), params))
+    consistent = np.all(np.isfinite(lo) & np.isfinite(hi) & (lo <= hi), axis=1)
+    assert 50 < consistent.sum() < n - 50  # both kinds drawn
+    np.testing.assert_array_equal(invalid, ~consistent)
+    assert np.all(np.isfinite(out))
+    inside = (out >= lo) & (out <= hi)
+    assert np.all(inside[consistent])
+    np.testing.assert_array_equal(out[~consistent], np.nan_to_num(u_safe[~consistent], nan=0.0))
+    np.testing.assert_array_equal(nonfinite, ~np.all(np.isfinite(u), axis=1))
+    assert not np.any(saturated[~consistent])

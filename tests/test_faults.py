@@ -180,15 +180,15 @@ def test_ideal_and_time_triggered_flag_faults():
 
 def test_safe_input_zeroes_nonfinite_and_clips():
     params = mpc.MPCParams(*([None] * 11))._replace(u_lower=-jnp.ones(3), u_upper=jnp.ones(3))
-    u, saturated, nonfinite = safe_input(jnp.array([jnp.nan, 0.5, 0.0]), params)
+    u, saturated, nonfinite, _ = safe_input(jnp.array([jnp.nan, 0.5, 0.0]), params)
     np.testing.assert_array_equal(u, 0.0)
     assert bool(nonfinite) and not bool(saturated)
-    u, saturated, nonfinite = safe_input(jnp.array([3.0, -0.5, -7.0]), params)
+    u, saturated, nonfinite, _ = safe_input(jnp.array([3.0, -0.5, -7.0]), params)
     np.testing.assert_array_equal(u, [1.0, -0.5, -1.0])
     assert bool(saturated) and not bool(nonfinite)
     nan_bounds = params._replace(u_lower=jnp.full(3, jnp.nan))
-    u, _, _ = safe_input(jnp.array([0.2, 0.2, 0.2]), nan_bounds)
-    assert np.all(np.isfinite(np.asarray(u)))
+    u, _, _, invalid = safe_input(jnp.array([0.2, 0.2, 0.2]), nan_bounds)
+    assert np.all(np.isfinite(np.asarray(u))) and bool(invalid)
 
 
 def test_stop_shift_pads_with_zero_velocity():

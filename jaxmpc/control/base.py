@@ -5,9 +5,9 @@
 
 Every `step` opens with `begin` (read the fault flags, take the measurement or, when it is
 missing or not finite, the one-step nominal prediction; compare it with that prediction) and
-closes with `finish` (guard the input: a non-finite input becomes zero, then it is clipped to
-its bounds; predict the next measurement; build the `StepInfo`). `StepInfo` is built there
-only.
+closes with `finish` (guard the input, `safe_input`: a non-finite input becomes `u_safe`,
+then it is clipped to its bounds, or `u_safe` where the bounds are invalid; predict the next
+measurement; build the `StepInfo`). `StepInfo` is built there only.
 """
 
 from typing import Any, NamedTuple
@@ -42,7 +42,10 @@ class StepInfo(NamedTuple):
     violated; needs the previous measurement); `fallbacks`: fallbacks so far (failed solves
     plus overruns); `tube_proven`: the basis of `tube_radius` and of the plan's tightening:
     true for the proven tube of exactly linear rows (`MPCSpec.linear_rows`, checked), false for
-    a tube built on estimated bounds, or no tube (reports say "proven" or "estimated")."""
+    a tube built on estimated bounds, or no tube (reports say "proven" or "estimated");
+    `bounds_invalid`: the input bounds were inconsistent (`u_lower > u_upper` somewhere) or
+    not finite (only possible under `jit`), so `u_safe` was applied unclipped
+    (`control.base.safe_input`)."""
 
     solved: jax.Array
     status: jax.Array
@@ -60,6 +63,7 @@ class StepInfo(NamedTuple):
     innovation: jax.Array
     fallbacks: jax.Array
     tube_proven: jax.Array
+    bounds_invalid: jax.Array
 
 
 class StepFault(NamedTuple):
@@ -119,16 +123,22 @@ class Solve(NamedTuple):
 
 
 def safe_input(u, params: MPCParams):
-    """`(u, saturated, nonfinite)` for a computed input `u: (nu,)`: a non-finite `u` becomes
-    zero, then `u` is clipped to `[params.u_lower, params.u_upper]` (a non-finite result of the
-    clip, from non-finite bounds, becomes zero too)."""
+    """`(u, saturated, nonfinite, bounds_invalid)` for a computed input `u: (nu,)`.
+
+    With consistent bounds (`params.u_lower <= params.u_upper`, both finite) the result is
+    always inside them: a non-finite `u` becomes `params.u_safe` (zero where it is `None` or
+    not finite), then it is clipped. With inconsistent or non-finite bounds (possible only
+    under `jit`, where they are not checked) no input is inside them, so `u_safe` is applied
+    unclipped and `bounds_invalid` is set."""
     finite = jnp.all(jnp.isfinite(u))
-    fallback = jnp.zeros_like(u) if params.u_safe is None else params.u_safe.astype(u.dtype)
-    u = jnp.where(finite, u, fallback)
-    clipped = jnp.clip(u, params.u_lower, params.u_upper)
-    clipped = jnp.where(jnp.isfinite(clipped), clipped, fallback)
-    saturated = jnp.any(jnp.abs(clipped - u) > 1e-9 * (1.0 + jnp.abs(u)))
-    return clipped, saturated, ~finite
+    safe = jnp.zeros_like(u) if params.u_safe is None else params.u_safe.astype(u.dtype)
+    safe = jnp.where(jnp.isfinite(safe), safe, 0.0)
+    lower, upper = (jnp.asarray(b).astype(u.dtype) for b in (params.u_lower, params.u_upper))
+    valid = jnp.all(jnp.isfinite(lower) & jnp.isfinite(upper) & (lower <= upper))
+    u = jnp.where(finite, u, safe)
+    clipped = jnp.clip(u, lower, upper)
+    saturated = valid & jnp.any(jnp.abs(clipped - u) > 1e-9 * (1.0 + jnp.abs(u)))
+    return jnp.where(valid, clipped, safe), saturated, ~finite, ~valid
 
 
 def stop_shift(us, steps, u_safe=None):
@@ -213,7 +223,7 @@ def finish(
     scalar, `StepInfo.tube_proven`). Returns
     `(u, monitor, info)`."""
     x = seen.x
-    u, saturated, nonfinite = safe_input(u, params)
+    u, saturated, nonfinite, bounds_invalid = safe_input(u, params)
     predicted = spec.model(x, u, params.model)
     predicted = jnp.where(jnp.all(jnp.isfinite(predicted)), predicted, x).astype(x.dtype)
     count = monitor.fallbacks + solve.new_fallbacks.astype(jnp.int32)
@@ -236,6 +246,7 @@ def finish(
         innovation=seen.innovation,
         fallbacks=count,
         tube_proven=jnp.asarray(proven, bool) & has_tube,
+        bounds_invalid=bounds_invalid,
     )
     return u, monitor, info
 

@@ -109,7 +109,8 @@ def _plan_from(
     args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
     solve = solve_nonlinear_ocp if nonlinear else solve_linear_ocp
     sol = solve(*args, warm_start=warm, model=model, terminal=terminal)
-    ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
+    # An unsettled tube (e.g. eta_w < 0 under jit) gives no plan, whatever the QP said.
+    ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us)) & tight.settled
     plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
     plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
     status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)

@@ -60,9 +60,11 @@ linear rows, else built on estimated bounds), the paper's radius (reconstructed)
 class Tightening(NamedTuple):
     """`x_tight: (N, nx)`, `u_tight: (N, nu)` (subtracted from the upper bounds, added to the
     lower), `radius: (N + 1,)` the bound on the nonlinear coordinates' deviation along the plan
-    (zero without a tube), `settled`: the robust tube's remainder fixed point settled (always
-    where proven), `proven`: bool, the tube is the proven one of exactly linear rows
-    (`spec.linear_rows`, checked), not the robust one built on estimated bounds."""
+    (zero without a tube), `settled`: the tube exists: the robust tube's remainder fixed
+    point settled (always where proven), the paper's radius is finite with `eta_w >= 0` and
+    finite (false: a plan with this tightening is not used), `proven`: bool, the tube is the
+    proven one of exactly linear rows (`spec.linear_rows`, checked), not the robust one built
+    on estimated bounds."""
 
     x_tight: jax.Array
     u_tight: jax.Array
@@ -113,11 +115,18 @@ def tightening(
     if tube == "none":
         return Tightening(zeros_x, zeros_u, jnp.zeros((N + 1,), dtype), *no_claim)
     if tube == "paper":
+        # Under jit `eta_w` is not checked: a negative or non-finite one would loosen the
+        # bounds, so the tube is unsettled (radius inf, as the robust tube's) instead.
+        eta_w = jnp.asarray(params.eta_w, dtype)
+        settled = jnp.isfinite(eta_w) & (eta_w >= 0.0)
         lam = spectral_radius(plan_model.A[0])
-        r = paper_radius(lam, params.eta_w, max(m, 1))
+        r = paper_radius(lam, jnp.where(settled, eta_w, 0.0), max(m, 1))
+        settled &= jnp.isfinite(r)
+        r = jnp.where(settled, r, jnp.inf).astype(dtype)
         x_tight = zeros_x.at[:, rows].set(r)
         u_tight = zeros_u + r * jnp.linalg.norm(K, axis=1)
-        return Tightening(x_tight, u_tight, jnp.full((N + 1,), r, dtype), *no_claim)
+        radius = jnp.full((N + 1,), r, dtype)
+        return Tightening(x_tight, u_tight, radius, settled, jnp.bool_(False))
     models, gains = [plan_model], [K]
     if m > 0:
         models.insert(0, linearize_trajectory(spec.model, gap_xs[:-1], gap_us, params.model))
