@@ -52,6 +52,10 @@ def main(argv=None):
             row["wall_s_with_compile"] = time.perf_counter() - start
             rows.append(row)
             print(json.dumps(row), flush=True)
+            write(args, device, rows)  # after every row: a run cut short keeps what it did
+
+
+def write(args, device, rows):
     meta = {
         "device": device.device_kind,
         "platform": device.platform,

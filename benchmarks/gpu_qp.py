@@ -9,13 +9,25 @@ path (`MPCSpec.qp_method`) with "admm" and "ipm", and ADMM option variants (`--v
 Accuracy: max |du| of every case against a float64 interior point reference on the first
 `--ref-batch` states, and (float32) against float64 ADMM on the whole batch. All float32
 products run at `jax_default_matmul_precision = "highest"` (no TF32) unless `--tf32`.
+
+Peers on the same machine (`--peers`, `benchmarks/peers/batch_qp.py`), on the first
+`--peer-batch` states: "daqp", DAQP in a process pool over every CPU core (float64, the
+condensed QPs built on the device first and not timed: its time is the solves alone), and
+"qpax", qpax's interior point method vmapped on the device (float32 and float64, timed like
+ours: linearize + condense + QP; `--qpax-iters` interior point iterations, 15 by default: on
+32 random states of this CPU every answer passed the acceptance test from 10 (float32) and 12
+(float64) on, while qpax's own test at 1e-4 / 1e-9 rarely stops it earlier). Every peer
+answer is judged by the one acceptance test (`jaxmpc.solvers.accept` at the spec's tolerance),
+beside the peer's own flag; each row's `vs_daqp` is its solves/s over the DAQP pool's.
 Writes DIR/gpu_qp-<platform>.json and .md; prints one JSON row per case.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata as md
 import json
+import os
 import platform
 import sys
 import time
@@ -38,6 +50,10 @@ def parse(argv):
     p.add_argument("--ipm-f32", action="store_true", help="also time the IPM in float32")
     p.add_argument("--ipm-batch", type=int, default=None, help="IPM rows on this many states")
     p.add_argument("--tf32", action="store_true", help="leave JAX's default matmul precision")
+    p.add_argument("--peers", nargs="*", default=["daqp", "qpax"], choices=["daqp", "qpax"])
+    p.add_argument("--peer-batch", type=int, default=16384, help="peers on this many states")
+    p.add_argument("--daqp-workers", type=int, default=None, help="default: every core")
+    p.add_argument("--qpax-iters", type=int, default=15, help="see the docstring")
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     return p.parse_args(argv)
 
@@ -56,21 +72,27 @@ VARIANTS = {
 }
 
 
-def pipeline(spec, method, max_iter, options=None):
-    """`(params, x0s: (B, 5)) -> (z, status, iterations)` jitted over the batch."""
+def ocp2_qp(spec, params, x0):
+    """The condensed OCP-2 QP of one state (zero-input guess, no tightening, `t = 0`)."""
     import bench_instances as bi
 
     from jaxmpc.mpc import build_ocp
     from jaxmpc.ocp import condense
+
+    N = spec.horizon
+    guess = bi.zero_guess(spec, params, x0)
+    zx = jnp.zeros((N, spec.nx), x0.dtype)
+    zu = jnp.zeros((N, spec.nu), x0.dtype)
+    ocp, _ = build_ocp(spec, params, x0, guess, 0, zx, zu)
+    return condense(ocp, spec.state_rows)
+
+
+def pipeline(spec, method, max_iter, options=None):
+    """`(params, x0s: (B, 5)) -> (z, status, iterations)` jitted over the batch."""
     from jaxmpc.solvers import ADMMOptions, solve_qp
 
     def one(params, x0):
-        N = spec.horizon
-        guess = bi.zero_guess(spec, params, x0)
-        zx = jnp.zeros((N, spec.nx), x0.dtype)
-        zu = jnp.zeros((N, spec.nu), x0.dtype)
-        ocp, _ = build_ocp(spec, params, x0, guess, 0, zx, zu)
-        qp = condense(ocp, spec.state_rows)
+        qp = ocp2_qp(spec, params, x0)
         opts = None if options is None else ADMMOptions(**options)
         method_ = method if options is None else "admm"
         sol = solve_qp(qp, max_iter=max_iter, tol=spec.qp_tol, method=method_, options=opts)
@@ -97,12 +119,17 @@ def run_case(name, f, params, states, dtype, repeats, refs):
     x0s = states.astype(dtype)
     (z, status, iters), compile_s, med, best = timed(f, (params, x0s), repeats)
     z, status, iters = np.asarray(z, np.float64), np.asarray(status), np.asarray(iters)
-    B = x0s.shape[0]
+    row = {"case": name, "dtype": jnp.dtype(dtype).name, "compile_s": compile_s}
+    row.update(measures(z, status, iters, med, best, refs))
+    print(json.dumps(row), flush=True)
+    return row, z
+
+
+def measures(z, status, iters, med, best, refs):
+    """The row's figures: rate, statuses (0 = SOLVED), iterations and max |du| vs `refs`."""
+    B = z.shape[0]
     row = {
-        "case": name,
-        "dtype": jnp.dtype(dtype).name,
         "batch": B,
-        "compile_s": compile_s,
         "median_s": med,
         "min_s": best,
         "solves_per_s": B / med,
@@ -118,8 +145,61 @@ def run_case(name, f, params, states, dtype, repeats, refs):
         row[f"max_du_solved_vs_{ref_name}"] = float(
             np.max(np.abs(z[:k][ok] - ref[:k][ok]), initial=0.0)
         )
+    return row
+
+
+def acceptance(spec):
+    """`(params, x0s, z, y) -> status (0 accepted, 1 not)` by `jaxmpc.solvers.accept`."""
+    from jaxmpc.solvers import accept, floor_tol, is_convex
+
+    def one(params, x0, z, y):
+        qp = ocp2_qp(spec, params, x0)
+        tol = floor_tol(spec.qp_tol, z.dtype)
+        verdict = accept(qp, z.astype(qp.g.dtype), y.astype(qp.g.dtype), tol, is_convex(qp.H))
+        return jnp.where(verdict.ok, 0, 1)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+
+def daqp_case(spec, params64, states, workers, refs):
+    """The DAQP pool on the QPs of `states` (float64)."""
+    from peers.batch_qp import QP_KEYS, daqp_pool
+
+    qps = jax.jit(jax.vmap(lambda x0: ocp2_qp(spec, params64, x0)))(states)
+    qps = {k: np.asarray(v) for k, v in zip(QP_KEYS, qps, strict=True)}
+    out = daqp_pool(qps, workers)
+    status = np.asarray(acceptance(spec)(params64, states, out["z"], out["y"]))
+    row = {"case": f"daqp_pool_w{out['workers']}", "dtype": "float64", "compile_s": 0.0}
+    row.update(measures(out["z"], status, np.zeros(1), out["wall_s"], out["wall_s"], refs))
+    row["workers"] = out["workers"]
+    row["worker_cpu_s"] = out["cpu_s"]
+    row["daqp_flags"] = {int(f): int(np.sum(out["flag"] == f)) for f in np.unique(out["flag"])}
     print(json.dumps(row), flush=True)
-    return row, z
+    return row
+
+
+def qpax_pipeline(spec, max_iter):
+    """`(params, x0s) -> (z, y, converged, iterations)` by qpax, jitted over the batch."""
+    from peers.batch_qp import qpax_solve
+
+    def one(params, x0):
+        tol = 1e-4 if x0.dtype == jnp.float32 else 1e-9  # qpax's own (absolute) stopping test
+        return qpax_solve(ocp2_qp(spec, params, x0), tol, max_iter)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+def qpax_case(spec, f, params, states, dtype, repeats, refs):
+    x0s = states.astype(dtype)
+    (z, y, conv, iters), compile_s, med, best = timed(f, (params, x0s), repeats)
+    status = np.asarray(acceptance(spec)(params, x0s, z, y))
+    z = np.asarray(z, np.float64)
+    row = {"case": "qpax_f32" if dtype == jnp.float32 else "qpax_f64"}
+    row.update({"dtype": jnp.dtype(dtype).name, "compile_s": compile_s})
+    row.update(measures(z, status, np.asarray(iters), med, best, refs))
+    row["qpax_converged_fraction"] = float(np.mean(np.asarray(conv) == 1))
+    print(json.dumps(row), flush=True)
+    return row
 
 
 def main(argv=None):
@@ -142,14 +222,19 @@ def main(argv=None):
 
     def case(name, f, params, x0s, dtype, repeats):
         """One row (or its error, e.g. out of memory), written out at once."""
+        out = guarded(lambda: run_case(name, f, params, x0s, dtype, repeats, refs), name)
+        return None if out is None else out[1]
+
+    def guarded(make, name="peer"):
         try:
-            r, z = run_case(name, f, params, x0s, dtype, repeats, refs)
+            out = make()
+            r = out[0] if isinstance(out, tuple) else out
         except Exception as e:  # noqa: BLE001 - recorded in the results
-            r, z = {"case": name, "error": f"{type(e).__name__}: {str(e)[:300]}"}, None
+            out, r = None, {"case": name, "error": f"{type(e).__name__}: {str(e)[:300]}"}
             print(json.dumps(r), flush=True)
         rows.append(r)
         write(args, device, rows)
-        return z
+        return out
 
     ref_ipm = pipeline(spec, "ipm", 50)
     k = min(args.ref_batch, bmax)
@@ -158,6 +243,13 @@ def main(argv=None):
     f_admm = pipeline(spec, "admm", args.admm_iters)
     for B in sorted(args.batches, reverse=True):  # the headline size first
         case(f"admm_f32_b{B}", f_admm, params32, states[:B], jnp.float32, args.repeats)
+    peer_states = states[: min(args.peer_batch, bmax)]
+    if "daqp" in args.peers:
+        guarded(lambda: daqp_case(spec, params64, peer_states, args.daqp_workers, refs))
+    if "qpax" in args.peers:
+        f_qpax = qpax_pipeline(spec, args.qpax_iters)
+        for dt, p in ((jnp.float32, params32), (jnp.float64, params64)):
+            guarded(lambda dt=dt, p=p: qpax_case(spec, f_qpax, p, peer_states, dt, 1, refs))
     z64 = case("admm_f64", f_admm, params64, states, jnp.float64, args.repeats)
     if z64 is not None:
         refs["admm_f64_full"] = z64
@@ -172,7 +264,21 @@ def main(argv=None):
         case("ipm_f32", ref_ipm, params32, ipm_states, jnp.float32, 1)
 
 
+def versions():
+    out = {}
+    for name in ("jax", "jaxlib", "numpy", "daqp", "qpax"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def write(args, device, rows):
+    daqp = [r for r in rows if r.get("case", "").startswith("daqp") and "solves_per_s" in r]
+    for r in rows:
+        if daqp and "solves_per_s" in r:
+            r["vs_daqp"] = r["solves_per_s"] / daqp[0]["solves_per_s"]
     meta = {
         "device": device.device_kind,
         "platform": device.platform,
@@ -180,6 +286,8 @@ def write(args, device, rows):
         "jax": jax.__version__,
         "python": sys.version.split()[0],
         "machine": platform.platform(),
+        "cpu_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "versions": versions(),
         "command": "python benchmarks/gpu_qp.py " + " ".join(sys.argv[1:]),
     }
     out = Path(args.out)
@@ -193,6 +301,7 @@ def write(args, device, rows):
         "compile_s",
         "median_s",
         "solves_per_s",
+        "vs_daqp",
         "solved_fraction",
         "iterations_median",
         "iterations_max",
