@@ -17,12 +17,17 @@ Notation: `z = (x, u)`, `F: R^nx x R^nu -> R^nx` a discrete model, `H_i(z) = d^2
   (the paper's form is not a bound on the remainder: it is linear in the step, the remainder is
   quadratic). Both are provided; the controllers use the Taylor form.
 * Total disturbance `eta = eta_1 + eta_2` (paper), where `eta_1` bounds `||w||`.
+* Declared linear rows (`MPCSpec.linear_rows`): `probe_linear_rows` compares the rows' values
+  at random points, the box's vertices and centre with the affine map `c + A_II x_I + B_I u`
+  taken at the centre (and, given a plant model, the plant's rows with the model's). It can
+  refute a declaration (a counterexample), never prove it: a sampled check.
 """
 
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _checks as checks
 from .dynamics import DiscreteModel
@@ -201,6 +206,77 @@ def mismatch_bound(
         key,
         samples,
         margin,
+    )
+
+
+class LinearityProbe(NamedTuple):
+    """`probe_linear_rows`'s verdict: `ok` (no counterexample found), `max_error` (the largest
+    `|F_I(x, u) - affine map|`, and `|plant_I - F_I|` where a plant was given, over the
+    points), `tolerance` (rounding allowance), `x, u` (the worst point), `samples` (points)."""
+
+    ok: bool
+    max_error: float
+    tolerance: float
+    x: np.ndarray
+    u: np.ndarray
+    samples: int
+
+
+def probe_linear_rows(
+    F: DiscreteModel,
+    params: Any,
+    box: Box,
+    rows: tuple[int, ...],
+    key: jax.Array,
+    samples: int = 1024,
+    plant: DiscreteModel | None = None,
+) -> LinearityProbe:
+    """Probe the declaration that rows `I = rows` of `F(x, u, params)` are exactly affine in
+    `(x_I, u)`: `F_I(x, u) = F_I(z_c) + A (x_I - x_cI) + B (u - u_c)` with `A, B` the Jacobian
+    blocks at the box centre `z_c`, checked by value at `samples` uniform points of `box`, its
+    vertices (up to 12 coordinates) and centre; where `plant` (a model of the same signature)
+    is given, also `plant_I == F_I` there. A value test, not a derivative test: a term whose
+    derivative vanishes almost everywhere (Coulomb friction `c sign x`) is caught wherever the
+    points straddle its jumps. Float rounding is allowed for: `tolerance = 1e3 eps (1 + max
+    |F_I| + max |x| + max |u|)`."""
+    box = check_box(box)
+    _check_sampling(samples, 0.0, F, key)
+    if plant is not None:
+        checks.callable_("plant", plant)
+    index = np.asarray(tuple(rows), np.int64)
+    xs, us = _evaluation_points(key, box, samples)
+    xc = 0.5 * (box.x_lower + box.x_upper).astype(xs.dtype)
+    uc = 0.5 * (box.u_lower + box.u_upper).astype(us.dtype)
+
+    def rows_of(G):
+        return lambda x, u: G(x, u, params)[index]
+
+    model = rows_of(F)
+    A, B = jax.jacfwd(model, argnums=(0, 1))(xc, uc)
+    values = jax.vmap(model)(xs, us)
+    affine = model(xc, uc) + (xs[:, index] - xc[index]) @ A[:, index].T + (us - uc) @ B.T
+    error = jnp.max(jnp.abs(values - affine), axis=1, initial=0.0)
+    if plant is not None:
+        error = jnp.maximum(
+            error, jnp.max(jnp.abs(jax.vmap(rows_of(plant))(xs, us) - values), axis=1, initial=0.0)
+        )
+    error = jnp.where(jnp.isfinite(error), error, jnp.inf)
+    scale = (
+        1.0
+        + jnp.max(jnp.abs(values), initial=0.0)
+        + jnp.max(jnp.abs(xs))
+        + jnp.max(jnp.abs(us), initial=0.0)
+    )
+    tolerance = float(1e3 * jnp.finfo(xs.dtype).eps * scale)
+    worst = int(jnp.argmax(error))
+    max_error = float(error[worst])
+    return LinearityProbe(
+        bool(max_error <= tolerance),
+        max_error,
+        tolerance,
+        np.asarray(xs[worst]),
+        np.asarray(us[worst]),
+        int(xs.shape[0]),
     )
 
 

@@ -15,7 +15,11 @@ parameters, `model_params`); `nx`, `nu` are the lengths of the state and input b
    arrays are rejected where a state is expected.
 2. Constraint rows: `state_rows` are the state rows with a finite bound (default); rows with
    infinite bounds are not constraints. `nonlinear_rows` (default all) are the rows the tube
-   bounds.
+   bounds. `linear_rows` (a `spec_options` entry, `MPCSpec.linear_rows`) declares rows exactly
+   affine in `(x_I, u)`: they are probed (`bounds.probe_linear_rows`, the model's values against
+   its affine map, and the plant model's against the model's) over `box`; a counterexample is a
+   `ValueError`, otherwise `MPCSpec.linear_rows_checked` is set (the smooth MPC may then report
+   its tube "proven given linear_rows, eta_w").
 3. The bounds the tube needs, over `box` (default the finite constraint box; give it where a
    bound is infinite): `eta_H` and the Hessian blocks `curvature` of the model, and the model
    mismatch `sup ||plant_model - model||` when a `plant_model` is given. Each is either given
@@ -36,7 +40,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
-from .bounds import Box, EstimatedBound, hessian_block_bounds, hessian_bound, mismatch_bound
+from .bounds import (
+    Box,
+    EstimatedBound,
+    hessian_block_bounds,
+    hessian_bound,
+    mismatch_bound,
+    probe_linear_rows,
+)
 from .spec import MPCParams, MPCSpec
 from .terminal import TERMINALS, choose_terminal
 
@@ -144,6 +155,11 @@ def setup(
             terminal,
             terminal_weight,
         )
+    linear_rows = spec_options.pop("linear_rows", None)
+    if linear_rows is not None:
+        linear_rows = _rows("linear_rows", linear_rows, nx, None)
+        _probe(model, plant_model, mp, box, linear_rows, seed)
+        spec_options["linear_rows_checked"] = True
     spec = MPCSpec(
         model=model,
         horizon=horizon,
@@ -153,11 +169,31 @@ def setup(
         state_rows=state_rows,
         lqr=lqr,
         nonlinear_rows=nonlinear_rows,
+        linear_rows=linear_rows,
         **spec_options,
     )
     values = (eta_1 + mismatch_v, eta_H_v, curvature_v)
     params = _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype)
     return Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
+
+
+def _probe(model, plant_model, mp, box, rows, seed) -> None:
+    """`linear_rows` declared: probe the model's rows, then the plant model's against them, for
+    exact affinity (`bounds.probe_linear_rows`); a counterexample is a `ValueError`."""
+    key = jax.random.key(seed + 1)
+    cases = [("model", None)] + [("plant_model (against model)", plant_model)] * (
+        plant_model is not None
+    )
+    for what, plant in cases:
+        probe = probe_linear_rows(model, mp, box, rows, key, plant=plant)
+        if not probe.ok:
+            raise ValueError(
+                f"linear_rows={rows}: declared exactly affine in (x_I, u) and equal in the plant, "
+                f"but {what} differs from the affine map by {probe.max_error:.3g} (tolerance "
+                f"{probe.tolerance:.3g}) at x={np.round(probe.x, 6).tolist()}, "
+                f"u={np.round(probe.u, 6).tolist()}; declare only rows whose next value is "
+                "exactly c + A x_I + B u, or none (the tube is then the estimated one)"
+            )
 
 
 def _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype) -> MPCParams:

@@ -29,7 +29,13 @@ class MPCSpec(NamedTuple):
     depend on no other state row, and equal the plant's up to the additive disturbance (the
     arm's angles: `th+ = th + delta u`). Where they cover `state_rows` and `nonlinear_rows`, the
     smooth MPC checks the structure at run time and then uses the proven tube of these rows
-    (`control.tightening`)."""
+    (`control.tightening`).
+
+    `linear_rows_checked` (default false): the declaration was probed (`bounds.probe_linear_rows`
+    on the model and, where given, the plant model; `setup` does this) and `eta_w` bounds the
+    disturbance on those rows without a calibrated term. Only then does a step report
+    `StepInfo.tube_proven`: "proven given linear_rows, eta_w". A spec built by hand, or one
+    whose plant was not probed (the MJX runs), says "estimated" with the same tube."""
 
     model: DiscreteModel
     horizon: int
@@ -45,6 +51,7 @@ class MPCSpec(NamedTuple):
     qp_method: str = "auto"
     sqp_iterations: int = 30
     sqp_tol: float = 1e-7
+    linear_rows_checked: bool = False
 
 
 class MPCParams(NamedTuple):
@@ -108,6 +115,10 @@ def check_spec(spec) -> None:
     checks.integer("spec.sqp_iterations", spec.sqp_iterations, 1)
     checks.positive_float("spec.qp_tol", spec.qp_tol)
     checks.positive_float("spec.sqp_tol", spec.sqp_tol)
+    if not isinstance(spec.linear_rows_checked, bool):
+        raise TypeError(
+            f"spec.linear_rows_checked: expected a bool, got {spec.linear_rows_checked!r}"
+        )
     for field in ("state_rows", "nonlinear_rows", "linear_rows"):
         rows = getattr(spec, field)
         if rows is None and field != "state_rows":

@@ -181,15 +181,16 @@ def arm_setup(
         box=box,
         state_rows=(2, 3, 4),
         nonlinear_rows=(2, 3, 4),
+        # The angle rows are exactly affine (`th+ = th + delta u`, in RK4, Euler and the
+        # plant): `setup` probes that in the model and the exact plant.
+        linear_rows=(2, 3, 4),
         terminal=terminal,
         dtype=dtype,
         bound_samples=bound_samples,
         seed=seed,
     )
     mismatch, eta_H = float(problem.mismatch.value), float(problem.eta_H.value)
-    # The angle rows are exactly affine (`th+ = th + delta u`, in RK4, Euler and the plant).
-    spec = problem.spec._replace(linear_rows=(2, 3, 4))
-    return ArmSetup(spec, problem.params, eta_1, mismatch, eta_H)
+    return ArmSetup(problem.spec, problem.params, eta_1, mismatch, eta_H)
 
 
 # Argument checks ----------------------------------------------------------------------

@@ -41,8 +41,12 @@ class StepInfo(NamedTuple):
     u_prev)||` exceeds `params.eta_w` (the assumed disturbance-plus-mismatch bound is
     violated; needs the previous measurement); `fallbacks`: fallbacks so far (failed solves
     plus overruns); `tube_proven`: the basis of `tube_radius` and of the plan's tightening:
-    true for the proven tube of exactly linear rows (`MPCSpec.linear_rows`, checked), false for
-    a tube built on estimated bounds, or no tube (reports say "proven" or "estimated");
+    true for the proven tube of exactly linear rows ("proven given linear_rows, eta_w":
+    `MPCSpec.linear_rows` probed, `linear_rows_checked`, and its structure checked at the
+    solve) where the proof's other assumptions held at this sample (not a fallback or late
+    plan, no saturation, valid bounds, not `tube_violated`, not `disturbance_exceeded`);
+    false for a tube built on estimated bounds, a downgraded sample, or no tube (reports say
+    "proven given linear_rows, eta_w" or "estimated");
     `bounds_invalid`: the input bounds were inconsistent (`u_lower > u_upper` somewhere) or
     not finite (only possible under `jit`), so `u_safe` was applied unclipped
     (`control.base.safe_input`)."""
@@ -229,6 +233,11 @@ def finish(
     count = monitor.fallbacks + solve.new_fallbacks.astype(jnp.int32)
     monitor = Monitor(predicted, ~seen.missing, count)
     radius = jnp.zeros((), x.dtype) if radius is None else radius
+    violated = _tube_violated(spec, x, nominal, radius, seen.missing, has_tube)
+    # "Proven" only where the proof's assumptions held at this sample: the plan's tube was
+    # proven (not a fallback), the input was applied unclipped and the bounds were valid, the
+    # state stayed in the tube and the prediction error within eta_w.
+    held = ~saturated & ~bounds_invalid & ~violated & ~seen.exceeded
     info = StepInfo(
         solved=jnp.asarray(solve.solved, bool),
         status=jnp.asarray(solve.status).astype(jnp.int32),
@@ -241,11 +250,11 @@ def finish(
         qp_iterations=jnp.asarray(solve.qp_iterations).astype(jnp.int32),
         overrun=seen.overrun & jnp.asarray(solve.solved, bool),
         measurement_missing=seen.missing,
-        tube_violated=_tube_violated(spec, x, nominal, radius, seen.missing, has_tube),
+        tube_violated=violated,
         disturbance_exceeded=seen.exceeded,
         innovation=seen.innovation,
         fallbacks=count,
-        tube_proven=jnp.asarray(proven, bool) & has_tube,
+        tube_proven=jnp.asarray(proven, bool) & has_tube & held,
         bounds_invalid=bounds_invalid,
     )
     return u, monitor, info

@@ -47,7 +47,8 @@ from .tightening import TUBES, rollout_with_feedback, tightening
 class Plan(NamedTuple):
     """A stored plan: `nominal` (its inputs and nominal states), `K: (nu, nx)` its ancillary
     gain, `radius: (N + 1,)` the tube radius along it, `qp` its QP solution, `proven` (bool)
-    the radius is the proven tube's (`tightening.Tightening.proven`)."""
+    the radius is the proven tube's (`tightening.Tightening.proven`; false for a fallback or a
+    late plan advanced)."""
 
     nominal: Prediction
     K: jax.Array
@@ -83,7 +84,9 @@ def advance(spec: MPCSpec, params, plan: Plan, steps: int) -> Plan:
     us = stop_shift(plan.nominal.us, steps, params.u_safe)
     nominal = Prediction(rollout(spec.model, plan.nominal.xs[steps], us, params.model), us)
     radius = plan.radius[jnp.minimum(jnp.arange(N + 1) + steps, N)]
-    return Plan(nominal, plan.K, radius, shift_solution(plan.qp, steps, N), plan.proven)
+    # A late plan's tube was not computed for the stop it pads with: not proven.
+    qp = shift_solution(plan.qp, steps, N)
+    return Plan(nominal, plan.K, radius, qp, jnp.zeros_like(plan.proven))
 
 
 def _with_fallback(spec, params, ok, plan: Plan, x_start, fallback_us, warm) -> Plan:
@@ -111,7 +114,7 @@ def _plan_from(
     sol = solve(*args, warm_start=warm, model=model, terminal=terminal)
     # An unsettled tube (e.g. eta_w < 0 under jit) gives no plan, whatever the QP said.
     ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us)) & tight.settled
-    plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven)
+    plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven & ok)  # a fallback: not proven
     plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
     status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
     return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations

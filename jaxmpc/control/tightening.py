@@ -64,7 +64,7 @@ class Tightening(NamedTuple):
     point settled (always where proven), the paper's radius is finite with `eta_w >= 0` and
     finite (false: a plan with this tightening is not used), `proven`: bool, the tube is the
     proven one of exactly linear rows (`spec.linear_rows`, checked), not the robust one built
-    on estimated bounds."""
+    on estimated bounds, with `spec.linear_rows_checked` (the declaration probed)."""
 
     x_tight: jax.Array
     u_tight: jax.Array
@@ -140,9 +140,12 @@ def tightening(
     if linear is None or not set(spec.state_rows) | set(bounded) <= set(linear):
         bound, h, settled, proven = estimated() + (jnp.bool_(False),)
     else:
-        proven = is_decoupled(models, gains, linear)
+        exact = is_decoupled(models, gains, linear)
         proven_branch = lambda: _proven(params, Acl, directions, bounded, linear, m)  # noqa: E731
-        bound, h, settled = jax.lax.cond(proven, proven_branch, estimated)
+        bound, h, settled = jax.lax.cond(exact, proven_branch, estimated)
+        # The same tube either way; it is called proven only where the declaration was probed
+        # (`MPCSpec.linear_rows_checked`, set by `setup`).
+        proven = exact & spec.linear_rows_checked
     ns = selector.shape[0]
     x_tight = zeros_x.at[:, rows].set(h[m + 1 : m + N + 1, :ns])
     u_tight = h[m : m + N, ns:]

@@ -176,6 +176,9 @@ def run_mjx_task(
     setup = arm_setup(
         task.reference, eta_1=disturbance_eta, horizon=horizon, lengths=lengths, seed=seed
     )
+    # The MJX plant is not the model and was not probed, and eta_1 is calibrated: the same
+    # tube, reported "estimated" (`MPCSpec.linear_rows_checked`).
+    setup = setup._replace(spec=setup.spec._replace(linear_rows_checked=False))
     loops = {} if loops is None else loops
     w = sample_disturbance(
         jax.random.key(seed), "uniform_ball", disturbance_eta, steps, kin.NX, jnp.float64

@@ -36,18 +36,25 @@ def status_counts(info) -> dict[str, int]:
     return {OCPStatus(int(c)).name: int(n) for c, n in zip(codes, counts, strict=True)}
 
 
+PROVEN = "proven given linear_rows, eta_w"
+"""The label of an episode whose every sample had the proven tube with its assumptions
+checked (`StepInfo.tube_proven`): the declared linear rows (probed by `setup`) and the bound
+`eta_w` on the disturbance are what the proof rests on."""
+
+
 def tube_basis(info) -> str:
-    """What the tube of an episode rests on: "proven" (every solve's tightening checked the
-    declared exact structure, `StepInfo.tube_proven`), "estimated" (sampled bounds), "proven k
-    of n", or "no tube" (no radius anywhere: the ideal and time-triggered MPC, `tube="none"`)."""
-    solved = np.asarray(info.solved, dtype=bool)
+    """What the tube of an episode rests on: `PROVEN` ("proven given linear_rows, eta_w":
+    every sample's `StepInfo.tube_proven`, so the declaration was probed and no sample
+    saturated, fell back, left its tube or exceeded eta_w), "estimated" (sampled bounds, or
+    any sample downgraded: "estimated (proven k of n samples)"), or "no tube" (no radius
+    anywhere: the ideal and time-triggered MPC, `tube="none"`)."""
     if not np.any(np.asarray(info.tube_radius) > 0):
         return "no tube"
-    proven = int(np.sum(np.asarray(info.tube_proven, dtype=bool) & solved))
-    total = int(np.sum(solved))
-    if proven == total:
-        return "proven"
-    return "estimated" if proven == 0 else f"proven {proven} of {total}"
+    proven = np.asarray(info.tube_proven, dtype=bool)
+    count, total = int(np.sum(proven)), proven.size
+    if count == total:
+        return PROVEN
+    return "estimated" if count == 0 else f"estimated (proven {count} of {total} samples)"
 
 
 def summarize(values) -> dict:
