@@ -105,4 +105,5 @@ nav:
       - jaxmpc.arm: api/arm.md
       - jaxmpc.plants: api/plants.md
       - jaxmpc.experiments: api/experiments.md
+      - jaxmpc.report: api/report.md
       - jaxmpc.validation: api/validation.md

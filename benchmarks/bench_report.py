@@ -7,7 +7,7 @@ import math
 import os
 
 from jaxmpc.experiments.paper import PAPER_TABLE_I
-from jaxmpc.experiments.report import markdown_table
+from jaxmpc.report import markdown_table
 
 NAN = float("nan")
 

@@ -21,10 +21,10 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from jaxmpc.arm import tasks  # noqa: E402
 from jaxmpc.control import smooth_mpc  # noqa: E402
-from jaxmpc.experiments.report import markdown_table, time_call  # noqa: E402
 from jaxmpc.gradients import check_gradient, ocp_solution  # noqa: E402
 from jaxmpc.mpc import cold_guess  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
+from jaxmpc.report import markdown_table, time_call  # noqa: E402
 from jaxmpc.tuning import (  # noqa: E402
     TunableWeights,
     closed_loop_objective,

@@ -92,7 +92,8 @@ def test_import_does_not_enable_x64():
 FACES = {
     "jaxmpc.arm": {"arm_setup", "reaching_task", "tracking_task", "forward_kinematics", "Task"},
     "jaxmpc.control": {"Controller", "StepInfo", "ideal_mpc", "smooth_mpc", "tightening"},
-    "jaxmpc.experiments": {"run_task", "seed_statistics", "markdown_table", "time_call"},
+    "jaxmpc.experiments": {"run_task", "seed_statistics"},
+    "jaxmpc.report": {"markdown_table", "time_call", "time_calls", "jsonable"},
     "jaxmpc.solvers": {"QP", "QPSolution", "QPStatus", "solve_qp", "solve_dare"},
     "jaxmpc.validation": {"run_validation", "verdict_table", "verdict_summary", "Sizes"},
 }

@@ -9,7 +9,13 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "jaxmpc"
 UPPER = ("jaxmpc.arm", "jaxmpc.plants", "jaxmpc.experiments", "jaxmpc.validation", "jaxmpc.cli")
 # These import nothing of jaxmpc.
-LEAVES = ("jaxmpc._checks", "jaxmpc.linalg", "jaxmpc.jacobi", "jaxmpc.native.library")
+LEAVES = (
+    "jaxmpc._checks",
+    "jaxmpc.linalg",
+    "jaxmpc.jacobi",
+    "jaxmpc.native.library",
+    "jaxmpc.report",
+)
 MAX_FUNCTION_LINES = 100
 MAX_MODULE_LINES = 400
 

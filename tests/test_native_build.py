@@ -119,6 +119,29 @@ def test_missing_library_and_switched_off(tmp_path, fresh_loader):
     assert not s.loaded and not s.enabled and s.reason == "JAXMPC_NATIVE=0"
 
 
+V3_LINE = "flags\t\t: fpu sse4_2 popcnt avx avx2 bmi1 bmi2 f16c fma abm movbe xsave\n"
+
+
+def test_cpu_level_from_the_flags():
+    assert library.cpu_supports_v3("processor\t: 0\n" + V3_LINE)
+    assert not library.cpu_supports_v3(V3_LINE.replace(" fma", ""))  # no FMA: portable build
+    assert not library.cpu_supports_v3(V3_LINE.replace(" movbe", ""))
+    assert not library.cpu_supports_v3("processor\t: 0\n")  # no flags line (not Linux x86)
+
+
+def test_the_fast_build_only_where_the_cpu_has_it(monkeypatch):
+    """`_kernels_v3` (x86-64-v3) is chosen only on a CPU with its features; else `_kernels`."""
+    monkeypatch.delenv("JAXMPC_NATIVE_LIBRARY", raising=False)
+    fast = library._module_file("jaxmpc.native._kernels_v3")
+    portable = library._module_file("jaxmpc.native._kernels")
+    if portable is None:
+        pytest.skip("no native build here")
+    monkeypatch.setattr(library, "cpu_supports_v3", lambda: False)
+    assert library._library_path() == portable
+    monkeypatch.setattr(library, "cpu_supports_v3", lambda: True)
+    assert library._library_path() == (fast or portable)
+
+
 THREADS = textwrap.dedent(
     """
     import threading

@@ -6,8 +6,9 @@
 * `montecarlo`: vmapped constraint Monte Carlo of the smooth MPC;
 * `faults`: the fault campaign; `realtime`: delays from this machine's solve times;
 * `mjx`: the MuJoCo/MJX closed loops (imports MuJoCo); `plots`: figures (matplotlib);
-* `metrics`: per-episode metrics; `report`: the one Markdown-table writer and timing helper;
-* `commands`: the bodies of the `jaxmpc` command lines.
+* `metrics`: per-episode metrics.
+
+Tables and timings are written by `jaxmpc.report`; the command lines are `jaxmpc.cli`.
 """
 
 from .metrics import episode_metrics as episode_metrics
@@ -18,9 +19,6 @@ from .paper import PAPER_DELAYS as PAPER_DELAYS
 from .paper import make_controller as make_controller
 from .paper import run_task as run_task
 from .paper import table_one as table_one
-from .report import markdown_table as markdown_table
-from .report import time_call as time_call
-from .report import time_calls as time_calls
 from .seeds import seed_statistics as seed_statistics
 
 __all__ = [
@@ -30,10 +28,7 @@ __all__ = [
     "constraint_monte_carlo",
     "episode_metrics",
     "make_controller",
-    "markdown_table",
     "run_task",
     "seed_statistics",
     "table_one",
-    "time_call",
-    "time_calls",
 ]

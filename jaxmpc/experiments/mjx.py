@@ -32,10 +32,10 @@ import numpy as np
 
 from ..arm import model as kin
 from ..arm.tasks import Task, arm_setup, reaching_task, tracking_task
+from ..report import time_call
 from ..simulate import sample_disturbance, simulate
 from .metrics import episode_metrics
 from .paper import CONTROLLERS, PAPER_DELAYS, Run, make_controller
-from .report import time_call
 
 ARMS = ("paper", "ur5")
 # The paper's additive disturbance bound; applied to the plant's angles (MJX ignores w[:2]).

@@ -17,9 +17,9 @@ from ..arm.tasks import arm_setup, make_task
 from ..control import smooth_mpc
 from ..mpc import shift_guess, solve_nonlinear_ocp
 from ..plants.analytic import analytic_arm_plant
+from ..report import time_call
 from .metrics import delay_samples
 from .paper import closed_loop, run_task
-from .report import time_call
 
 
 def solve_seconds(controller_name: str, setup, task, probes: int = 8, repeats: int = 5) -> float:

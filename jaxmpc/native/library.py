@@ -1,5 +1,9 @@
 """Loading the compiled kernels (`_kernels*.so`) and registering them with XLA, once.
 
+On x86-64 two builds may exist (`setup.py`): ``_kernels`` (portable, x86-64-v2) and
+``_kernels_v3`` (AVX2/FMA); the v3 one is loaded only where the CPU reports every feature of
+that level (`cpu_supports_v3`), else the portable one.
+
 A library that is missing, truncated, built for another architecture or lacking a symbol is
 not an error: `available()` is False (one warning names the reason) and jaxmpc runs on its
 pure-JAX path. `status()` says which case holds. ``JAXMPC_NATIVE=0`` turns the kernels off;
@@ -53,15 +57,42 @@ class NativeStatus(NamedTuple):
     reason: str
 
 
+# The CPU flags (Linux /proc/cpuinfo names) of x86-64-v3 beyond v2: what its code may use.
+V3_FLAGS = frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})
+
+
+def cpu_supports_v3(cpuinfo: str | None = None) -> bool:
+    """Whether this CPU has every feature of x86-64-v3 (`V3_FLAGS`), from the ``flags`` line of
+    ``/proc/cpuinfo`` (or the text `cpuinfo`); False where that cannot be read (other systems:
+    the portable build is used)."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpuinfo = f.read()
+        except OSError:
+            return False
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            return V3_FLAGS <= set(line.partition(":")[2].split())
+    return False
+
+
+def _module_file(name: str) -> str | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    return None if spec is None or spec.origin is None else spec.origin
+
+
 def _library_path() -> str | None:
     override = os.environ.get("JAXMPC_NATIVE_LIBRARY")
     if override:
         return override if os.path.isfile(override) else None
-    try:
-        spec = importlib.util.find_spec("jaxmpc.native._kernels")
-    except (ImportError, ValueError):
-        return None
-    return None if spec is None or spec.origin is None else spec.origin
+    fast = _module_file("jaxmpc.native._kernels_v3")
+    if fast is not None and cpu_supports_v3():
+        return fast
+    return _module_file("jaxmpc.native._kernels")
 
 
 def _load() -> NativeStatus:

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..experiments.report import jsonable, markdown_table
+from ..report import jsonable, markdown_table
 from .deviation import deviations, tube_bounds
 from .run import ValidationReport
 

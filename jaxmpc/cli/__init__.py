@@ -3,7 +3,7 @@ faults | mjx` (and `python -m jaxmpc.validation`, which is `jaxmpc validate`).
 
 The CLI is an application, so it chooses the precision, and this is the one place that does:
 float64 unless `--float32` (the validation, the fault campaign and the MJX runs always use
-float64). The command bodies are in `jaxmpc.experiments.commands`.
+float64). The command bodies are in `jaxmpc.cli.commands`.
 """
 
 import argparse
@@ -178,7 +178,7 @@ def main(argv=None) -> int:
         print("error: --steps must be >= 1", file=sys.stderr)
         return 2
     args.precision = _configure(args)
-    from .experiments import commands
+    from . import commands
 
     return getattr(commands, args.func)(args)
 

@@ -1,7 +1,7 @@
 """Writing results down: one Markdown table writer, one timing helper, JSON-safe values.
 
 Used by the experiments, the validation, the CLI and the benchmarks, so every table and every
-timing in the repository is made the same way.
+timing in the repository is made the same way. It imports nothing of jaxmpc.
 """
 
 import math
@@ -11,6 +11,8 @@ from typing import Any
 
 import jax
 import numpy as np
+
+__all__ = ["format_cell", "jsonable", "markdown_table", "time_call", "time_calls", "timing_stats"]
 
 Column = str | tuple[str, str | Callable[[dict], Any]]
 

@@ -1,4 +1,4 @@
-"""The bodies of the `jaxmpc` commands (the parser and the precision switch are `jaxmpc.cli`).
+"""The bodies of the `jaxmpc` commands (the parser and the precision switch: `jaxmpc.cli`).
 
 Each `cmd_*` takes the parsed arguments (with `args.precision`, "float32" or "float64", already
 in force), prints its results and writes its files; it returns the process exit code.
@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from .report import markdown_table
+from ..report import markdown_table
 
 
 def progress_printer(quiet: bool):
@@ -29,11 +29,11 @@ def _write_tables(out: Path, name: str, rows: list[dict], title: str):
 
 
 def cmd_demo(args):
-    from .animation import animate_task
-    from .paper import CONTROLLERS, run_task, table_one
-    from .plots import task_figure
-    from .realtime import solve_seconds
-    from .seeds import seed_statistics, statistics_table_rows, status_counts, tube_basis
+    from ..experiments import seeds
+    from ..experiments.animation import animate_task
+    from ..experiments.paper import CONTROLLERS, run_task, table_one
+    from ..experiments.plots import task_figure
+    from ..experiments.realtime import solve_seconds
 
     dtype = args.precision
     report = progress_printer(args.quiet)
@@ -63,9 +63,9 @@ def cmd_demo(args):
                     **run.metrics,
                     "solve_statuses": ", ".join(
                         f"{name} {count}"
-                        for name, count in status_counts(run.trajectory.info).items()
+                        for name, count in seeds.status_counts(run.trajectory.info).items()
                     ),
-                    "tube": tube_basis(run.trajectory.info),
+                    "tube": seeds.tube_basis(run.trajectory.info),
                     "per_solve_ms": 1e3 * run.timing["per_solve_s"],
                     "whole_run_s": run.timing["whole_run_s"],
                     "compile_s": run.timing["compile_s"],
@@ -78,7 +78,7 @@ def cmd_demo(args):
             single["smooth"] = solve_seconds("smooth", setup, task, probes=4, repeats=3)
             timing_rows = table_one(runs, single)
         if args.seeds > 0:
-            seed_rows += seed_statistics(
+            seed_rows += seeds.seed_statistics(
                 task_name,
                 CONTROLLERS,
                 args.seeds,
@@ -106,7 +106,9 @@ def cmd_demo(args):
             f"# Closed-loop metrics over {args.seeds} disturbance seeds ({dtype}, "
             f"eta_1={args.eta1}, {args.steps} samples): mean +- std [min, max]\n\n"
         )
-        (out / "seeds.md").write_text(title + markdown_table(statistics_table_rows(seed_rows)))
+        (out / "seeds.md").write_text(
+            title + markdown_table(seeds.statistics_table_rows(seed_rows))
+        )
     report("done")
     print(f"precision: {dtype}")
     for row in rows:
@@ -128,8 +130,8 @@ def cmd_demo(args):
 
 
 def cmd_run(args):
-    from .paper import run_task
-    from .plots import task_figure
+    from ..experiments.paper import run_task
+    from ..experiments.plots import task_figure
 
     dtype = args.precision
     report = progress_printer(args.quiet)
@@ -161,7 +163,7 @@ def cmd_run(args):
 
 
 def _measured_delay(args, report):
-    from .realtime import measured_delay
+    from ..experiments.realtime import measured_delay
 
     m, seconds = measured_delay(args.controller, args.task, args.steps)
     report(f"measured solve time {1e3 * seconds:.2f} ms -> delay {m} samples at 0.1 s")
@@ -169,7 +171,7 @@ def _measured_delay(args, report):
 
 
 def cmd_montecarlo(args):
-    from .montecarlo import constraint_monte_carlo
+    from ..experiments.montecarlo import constraint_monte_carlo
 
     dtype = args.precision
     report = progress_printer(args.quiet)
@@ -191,7 +193,7 @@ def cmd_montecarlo(args):
 
 
 def cmd_realtime(args):
-    from .realtime import realtime_study
+    from ..experiments.realtime import realtime_study
 
     dtype = args.precision
     report = progress_printer(args.quiet)
@@ -228,7 +230,7 @@ def cmd_bench(args):
 
 
 def cmd_faults(args):
-    from .faults import fault_campaign
+    from ..experiments.faults import fault_campaign
 
     counts = fault_campaign(
         args.episodes,
@@ -250,7 +252,7 @@ def cmd_faults(args):
 
 
 def cmd_mjx(args):
-    from .mjx import run_mjx_experiments
+    from ..experiments.mjx import run_mjx_experiments
 
     run_mjx_experiments(args.out, args.steps, args.arms, args.tasks, args.etas, args.seed)
     return 0
