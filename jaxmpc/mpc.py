@@ -23,9 +23,19 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import AffineModel, linearize_trajectory, rollout
-from .ocp import LQOCP, Prediction, check_prediction, condense, cost, zero_solution
+from .ocp import (
+    LQOCP,
+    Prediction,
+    check_prediction,
+    condense,
+    cost,
+    harden_solution,
+    soften,
+    soften_solution,
+    zero_solution,
+)
 from .solvers.lqr import RiccatiSolution
-from .solvers.qp import QPSolution, solve_qp
+from .solvers.qp import ActiveSetOptions, QPSolution, solve_qp
 from .solvers.status import CODES, StatusCode
 from .spec import (
     MPCParams,
@@ -182,13 +192,23 @@ def solve_linear_ocp(
 def _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, model, terminal):
     ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight, model, terminal)
     qp = condense(ocp, spec.state_rows)
+    soft, options = spec.soft_state_weight is not None, None
+    if soft:  # the state rows as an exact L1 penalty; the solution in the hard QP's shapes
+        n = qp.g.shape[0]
+        qp = soften(qp, spec.soft_state_weight)
+        warm_start = None if warm_start is None else soften_solution(warm_start)
+        if spec.qp_method == "auto":  # the slacks double n: keep the CPU kernel in the rule
+            options = ActiveSetOptions(cold_max_n=max(128, qp.g.shape[0]))
     sol = solve_qp(
         qp,
         warm_start=warm_start,
         max_iter=spec.qp_iterations,
         tol=spec.qp_tol,
         method=spec.qp_method,
+        options=options,
     )
+    if soft:
+        sol = harden_solution(sol, n)
     us = sol.z.reshape(spec.horizon, spec.nu)
     plan = Prediction(rollout(spec.model, x0, us, params.model), us)
     status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status).astype(

@@ -261,6 +261,58 @@ def cost(ocp: LQOCP, prediction: Prediction) -> jax.Array:
     return stage + dx[-1] @ ocp.P @ dx[-1]
 
 
+SOFT_QUADRATIC = 1e-3
+"""`soften`'s quadratic slack weight relative to the L1 weight (`mu = 1e-3 rho`)."""
+
+
+def soften(qp: QP, weight, quadratic=None) -> QP:
+    """The QP with its general rows `l <= C z <= u` (the condensed state rows) made soft by an
+    exact L1 penalty: variables `(z, s)`, `s: (m,) >= 0` one slack per row,
+
+        min 1/2 z'Hz + g'z + weight sum(s) + quadratic/2 ||s||^2
+        s.t. C z - s <= u,  C z + s >= l,  lb <= z <= ub,  s >= 0
+
+    (`2 m` one-sided rows `[C, -I; C, I]`). It is feasible wherever the box `lb <= ub` is, and
+    exact: where the hard QP is feasible and `weight > max |y*|` (its rows' multipliers), the
+    soft QP's solution is the hard one with `s = 0` (the quadratic term has zero slope at
+    `s = 0`, so it does not change that; it keeps the QP strictly convex in `s` for the
+    active-set kernel). `quadratic` defaults to `SOFT_QUADRATIC * weight`. `weight` may be
+    traced. Solutions map back with `harden_solution`, warm starts forward with
+    `soften_solution`."""
+    n, m = qp.g.shape[0], qp.l.shape[0]
+    dtype = qp.H.dtype
+    weight = jnp.asarray(weight, dtype)
+    mu = SOFT_QUADRATIC * weight if quadratic is None else jnp.asarray(quadratic, dtype)
+    eye = jnp.eye(m, dtype=dtype)
+    H = jnp.block([[qp.H, jnp.zeros((n, m), dtype)], [jnp.zeros((m, n), dtype), mu * eye]])
+    g = jnp.concatenate([qp.g, jnp.full((m,), weight, dtype)])
+    C = jnp.concatenate([jnp.concatenate([qp.C, -eye], 1), jnp.concatenate([qp.C, eye], 1)])
+    inf = jnp.full((m,), jnp.inf, dtype)
+    l = jnp.concatenate([-inf, qp.l])
+    u = jnp.concatenate([qp.u, inf])
+    lb = jnp.concatenate([qp.lb, jnp.zeros((m,), dtype)])
+    ub = jnp.concatenate([qp.ub, inf])
+    return QP(H, g, C, l, u, lb, ub)
+
+
+def soften_solution(sol: QPSolution) -> QPSolution:
+    """A hard QP's solution (`z: (n,)`, `y: (m,)`, `y_box: (n,)`) as a warm start of its
+    `soften`ed QP: zero slacks, each row's multiplier on the soft row of its sign."""
+    zero = jnp.zeros_like(sol.y)
+    return sol._replace(
+        z=jnp.concatenate([sol.z, zero]),
+        y=jnp.concatenate([jnp.maximum(sol.y, 0.0), jnp.minimum(sol.y, 0.0)]),
+        y_box=jnp.concatenate([sol.y_box, zero]),
+    )
+
+
+def harden_solution(sol: QPSolution, n: int) -> QPSolution:
+    """A `soften`ed QP's solution in the hard QP's shapes (`n` variables, `m` rows): `z` and
+    `y_box` without the slacks, `y` the two soft rows of each row summed."""
+    m = (sol.y.shape[0]) // 2
+    return sol._replace(z=sol.z[:n], y=sol.y[:m] + sol.y[m:], y_box=sol.y_box[:n])
+
+
 def _sym(M):
     return 0.5 * (M + M.T)
 

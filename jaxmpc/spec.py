@@ -35,7 +35,14 @@ class MPCSpec(NamedTuple):
     on the model and, where given, the plant model; `setup` does this) and `eta_w` bounds the
     disturbance on those rows without a calibrated term. Only then does a step report
     `StepInfo.tube_proven`: "proven given linear_rows, eta_w". A spec built by hand, or one
-    whose plant was not probed (the MJX runs), says "estimated" with the same tube."""
+    whose plant was not probed (the MJX runs), says "estimated" with the same tube.
+
+    `soft_state_weight` (default `None`: hard): the state rows of every OCP become soft, an
+    exact L1 penalty `soft_state_weight * sum(violations)` (plus `ocp.SOFT_QUADRATIC` times it
+    over 2 on their squares) added to the cost (`ocp.soften`): the OCP is then never
+    infeasible in its state rows, and equals the hard one wherever that is feasible and the
+    weight exceeds its state-row multipliers. The soft baselines of the demo use
+    `SOFT_STATE_WEIGHT` (`experiments.paper`)."""
 
     model: DiscreteModel
     horizon: int
@@ -52,6 +59,7 @@ class MPCSpec(NamedTuple):
     sqp_iterations: int = 30
     sqp_tol: float = 1e-7
     linear_rows_checked: bool = False
+    soft_state_weight: float | None = None
 
 
 class MPCParams(NamedTuple):
@@ -115,6 +123,8 @@ def check_spec(spec) -> None:
     checks.integer("spec.sqp_iterations", spec.sqp_iterations, 1)
     checks.positive_float("spec.qp_tol", spec.qp_tol)
     checks.positive_float("spec.sqp_tol", spec.sqp_tol)
+    if spec.soft_state_weight is not None:
+        checks.positive_float("spec.soft_state_weight", spec.soft_state_weight)
     if not isinstance(spec.linear_rows_checked, bool):
         raise TypeError(
             f"spec.linear_rows_checked: expected a bool, got {spec.linear_rows_checked!r}"

@@ -4,7 +4,8 @@ At sample `t` it measures `x(t)`, solves the nonlinear OCP 1 from it by SQP (the
 the QP warm start are the previous plan and its QP solution advanced one sample) and applies
 the plan's first input at once: the theoretical best, not realizable when a solve takes time.
 A failed (or, with `fault.overrun`, late) solve is replaced by the previous plan advanced one
-sample, zero velocity once it runs out.
+sample, zero velocity once it runs out. With `MPCSpec.soft_state_weight` its state rows are
+an exact L1 penalty (`ocp.soften`).
 """
 
 from typing import NamedTuple
@@ -83,4 +84,6 @@ def ideal_mpc(spec: MPCSpec) -> Controller:
         u, monitor, info = finish(spec, params, state.monitor, seen, plan.us[0], solve, seen.x)
         return u, IdealState(state.t + 1, plan, qp, sol.status, monitor, terminal), info
 
-    return Controller("ideal", 0, init, step, spec)
+    return Controller(
+        "ideal" + ("" if spec.soft_state_weight is None else "(soft)"), 0, init, step, spec
+    )

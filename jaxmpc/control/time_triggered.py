@@ -6,6 +6,10 @@ plan that becomes active now and its QP solution, advanced `m` samples); the pla
 input is the safe default, zero velocity. A failed solve, or a plan that is late
 (`fault.overrun` at a period start), is replaced by the previous plan advanced `m` samples
 (zero velocity once it runs out).
+
+With `MPCSpec.soft_state_weight` set, OCP 1's state rows are an exact L1 penalty
+(`ocp.soften`): the soft-constrained baseline, whose OCPs stay feasible when the late plan
+has let the state leave the state box.
 """
 
 from typing import NamedTuple
@@ -111,4 +115,5 @@ def time_triggered_mpc(spec: MPCSpec, delay: int) -> Controller:
         )
         return u, state._replace(t=state.t + 1, monitor=monitor), info
 
-    return Controller(f"time-triggered(m={m})", m, init, step, spec)
+    soft = "" if spec.soft_state_weight is None else ", soft"
+    return Controller(f"time-triggered(m={m}{soft})", m, init, step, spec)

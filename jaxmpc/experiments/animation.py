@@ -72,6 +72,8 @@ def panels_from_runs(runs) -> list[Panel]:
     """`Panel`s from the demo's `paper.Run`s (their trajectories, not recomputed)."""
     panels = []
     for run in runs:
+        if run.controller.endswith("(soft)"):  # the paper's three side by side
+            continue
         info = run.trajectory.info
         label = run.controller + (f" (m = {run.delay})" if run.delay else "")
         panels.append(

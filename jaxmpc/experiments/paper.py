@@ -20,10 +20,26 @@ from ..spec import MPCSpec
 from .metrics import episode_metrics
 from .report import time_call
 
-CONTROLLERS = ("ideal", "time-triggered", "smooth")
-"""The three controllers of the paper's Section V, by the names `make_controller` takes."""
+CONTROLLERS = ("ideal", "time-triggered", "time-triggered (soft)", "smooth")
+"""The three controllers of the paper's Section V and the soft-constrained time-triggered
+baseline (the demo's rows), by the names `make_controller` takes."""
+NAMES = ("ideal", "ideal (soft)", "time-triggered", "time-triggered (soft)", "smooth")
+"""Every name `make_controller` takes: a baseline's soft-constrained variant is its name with
+" (soft)" (`SOFT_STATE_WEIGHT`). The soft ideal MPC is not in the demo: its QPs, with a slack
+per state row, cost about 20 times the hard ones at every sample."""
+SOFT_STATE_WEIGHT = 1e4
+"""The soft baselines' L1 weight on a state-row violation (`MPCSpec.soft_state_weight`, rad
+of joint angle): cost per radian outside the joint box and sample, far above the hard OCP's
+state-row multipliers on the arm's tasks (so the penalty is exact where the hard OCP is
+feasible) and the stage costs they compete with (about 0.1 per sample)."""
 # The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.
-PAPER_DELAYS = {"ideal": 0, "time-triggered": 28, "smooth": 3}
+PAPER_DELAYS = {
+    "ideal": 0,
+    "ideal (soft)": 0,
+    "time-triggered": 28,
+    "time-triggered (soft)": 28,
+    "smooth": 3,
+}
 """The delay `m` (samples of 0.1 s) of each controller at the paper's solve times."""
 PAPER_TABLE_I = {
     "time-triggered": {"single_s": 2.8, "whole_s": 840.0},
@@ -41,10 +57,12 @@ class Run(NamedTuple):
 
 
 def make_controller(name: str, spec: MPCSpec, delay: int | None = None, tube="robust"):
-    """A controller by name; `delay` defaults to the paper's (`PAPER_DELAYS`)."""
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+    """A controller by name (`NAMES`); `delay` defaults to the paper's (`PAPER_DELAYS`)."""
+    if name not in NAMES:
+        raise ValueError(f"controller must be one of {NAMES}, got {name!r}")
     delay = PAPER_DELAYS[name] if delay is None else delay
+    if name.endswith(" (soft)"):
+        name, spec = name[: -len(" (soft)")], spec._replace(soft_state_weight=SOFT_STATE_WEIGHT)
     if name == "ideal":
         if delay != 0:
             raise ValueError(f"the ideal MPC has no delay; got delay={delay!r}")
@@ -117,6 +135,8 @@ def table_one(runs: list[Run], single_s: dict | None = None) -> list[dict]:
     compile time."""
     rows = []
     for run in runs:
+        if run.controller not in PAPER_TABLE_I:  # the soft baselines: not in the paper
+            continue
         paper = PAPER_TABLE_I[run.controller]
         single = None if single_s is None else single_s.get(run.controller)
         rows.append(

@@ -8,7 +8,13 @@ import numpy as np  # noqa: E402
 
 from .metrics import position_errors, stage_costs  # noqa: E402
 
-COLORS = {"ideal": "tab:green", "time-triggered": "tab:red", "smooth": "tab:blue"}
+COLORS = {
+    "ideal": "tab:green",
+    "ideal (soft)": "tab:olive",
+    "time-triggered": "tab:red",
+    "time-triggered (soft)": "tab:purple",
+    "smooth": "tab:blue",
+}
 
 
 def task_figure(runs, task, setup, path) -> str:
