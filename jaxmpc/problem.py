@@ -155,11 +155,8 @@ def setup(
             terminal,
             terminal_weight,
         )
-    linear_rows = spec_options.pop("linear_rows", None)
-    if linear_rows is not None:
-        linear_rows = _rows("linear_rows", linear_rows, nx, None)
-        _probe(model, plant_model, mp, box, linear_rows, seed)
-        spec_options["linear_rows_checked"] = True
+    linear = spec_options.pop("linear_rows", None)
+    spec_options.update(_linear_rows(linear, model, plant_model, mp, box, nx, seed))
     spec = MPCSpec(
         model=model,
         horizon=horizon,
@@ -169,7 +166,6 @@ def setup(
         state_rows=state_rows,
         lqr=lqr,
         nonlinear_rows=nonlinear_rows,
-        linear_rows=linear_rows,
         **spec_options,
     )
     values = (eta_1 + mismatch_v, eta_H_v, curvature_v)
@@ -177,9 +173,13 @@ def setup(
     return Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
 
 
-def _probe(model, plant_model, mp, box, rows, seed) -> None:
-    """`linear_rows` declared: probe the model's rows, then the plant model's against them, for
-    exact affinity (`bounds.probe_linear_rows`); a counterexample is a `ValueError`."""
+def _linear_rows(rows, model, plant_model, mp, box, nx: int, seed: int) -> dict:
+    """`MPCSpec` fields of a `linear_rows` declaration (none: `{}`): validated and probed (the
+    model's rows, then the plant model's against them, for exact affinity,
+    `bounds.probe_linear_rows`); a counterexample is a `ValueError`."""
+    if rows is None:
+        return {}
+    rows = _rows("linear_rows", rows, nx, None)
     key = jax.random.key(seed + 1)
     cases = [("model", None)] + [("plant_model (against model)", plant_model)] * (
         plant_model is not None
@@ -194,6 +194,7 @@ def _probe(model, plant_model, mp, box, rows, seed) -> None:
                 f"u={np.round(probe.u, 6).tolist()}; declare only rows whose next value is "
                 "exactly c + A x_I + B u, or none (the tube is then the estimated one)"
             )
+    return {"linear_rows": rows, "linear_rows_checked": True}
 
 
 def _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype) -> MPCParams:
