@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxmpc.experiments.paper import run_task
-from jaxmpc.experiments.seeds import seed_statistics, statistics_table_rows, summarize
+from jaxmpc.experiments.seeds import PROVEN, seed_statistics, statistics_table_rows, summarize
 
 
 def test_summarize_matches_numpy():
@@ -34,6 +34,6 @@ def test_seed_statistics_aggregate_the_single_runs():
     assert row["solves"] == sum(m["solves"] for m in singles) == 9
     assert sum(row["statuses"].values()) == row["solves"]
     # The arm declares its exact angle rows: every smooth solve's tube is the proven one.
-    assert row["tube"] == "proven"
+    assert row["tube"] == PROVEN == "proven given linear_rows, eta_w"
     (flat,) = statistics_table_rows(rows)
     assert flat["controller"] == "smooth" and "+-" in flat["accumulated_cost"]
