@@ -125,6 +125,11 @@ def main(argv=None) -> dict:
         },
         "status_counts": {int(s): int(np.sum(statuses == s)) for s in np.unique(statuses)},
         "worlds_with_input_over_bound": int(np.sum(np.asarray(bad_u))),
+        # Worlds with at least one solve instant not SOLVED (status: (worlds, steps)).
+        "worlds_with_qp_failure": int(
+            np.sum(np.any((np.asarray(status) != 0) & np.asarray(solved), axis=-1))
+        ),
+        "jax": jax.__version__,
     }
     print(json.dumps(row))
     out = Path(args.out)

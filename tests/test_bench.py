@@ -47,3 +47,69 @@ def test_batch_sizes():
     assert scaling.batch_sizes(1024, quick=True) == [1, 32, 1024]
     assert scaling.batch_sizes(64, quick=False) == [1, 4, 16, 64]
     assert scaling.batch_sizes(100, quick=False)[-1] == 100
+
+
+def _batch_peers():
+    """`benchmarks/peers/batch_qp.py` (the peers of `benchmarks/gpu_qp.py`)."""
+    _load_bench()
+    from peers import batch_qp
+
+    return batch_qp
+
+
+def _peer_qps(B):
+    import numpy as np
+    from test_qp import KEYS, clarabel_solve, ocp_qps
+
+    d = ocp_qps(B, seed=7, N=6)
+    ref = np.stack([clarabel_solve(*(d[k][b] for k in KEYS)) for b in range(B)])
+    return {k: np.asarray(d[k], np.float64) for k in KEYS}, ref
+
+
+def _accepted(qps, z, y):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxmpc.solvers import QP, accept, floor_tol, is_convex
+
+    def one(*a):
+        qp = QP(*a[:7])
+        return accept(qp, a[7], a[8], floor_tol(1e-9, a[7].dtype), is_convex(qp.H)).ok
+
+    keys = ("H", "g", "C", "l", "u", "lb", "ub")
+    args = [jnp.asarray(qps[k]) for k in keys] + [jnp.asarray(z), jnp.asarray(y)]
+    return jax.device_get(jax.vmap(one)(*args))
+
+
+def test_daqp_pool_matches_clarabel():
+    """The DAQP pool (2 workers, one workspace each, cold starts) on arm-shaped QPs: the
+    answers of Clarabel at 1e-13, DAQP's multipliers in jaxmpc's order and sign (the
+    acceptance test passes with them), each QP once and in place."""
+    import numpy as np
+
+    peers = _batch_peers()
+    qps, ref = _peer_qps(5)
+    out = peers.daqp_pool(qps, workers=2, chunk=2)
+    assert out["workers"] == 2 and np.all(out["flag"] == 1)
+    np.testing.assert_allclose(out["z"], ref, atol=1e-7)
+    assert np.all(_accepted(qps, out["z"], out["y"]))
+    with pytest.raises(ValueError, match="workers"):
+        peers.daqp_pool(qps, workers=0)
+
+
+def test_qpax_peer_matches_clarabel():
+    """qpax's interior point method (15 iterations, float64) vmapped over the same QPs."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxmpc.solvers import QP
+
+    require("qpax")
+    peers = _batch_peers()
+    qps, ref = _peer_qps(3)
+    keys = ("H", "g", "C", "l", "u", "lb", "ub")
+    data = QP(*(jnp.asarray(qps[k]) for k in keys))
+    z, y, _, iters = jax.jit(jax.vmap(lambda q: peers.qpax_solve(q, 1e-9, 15)))(data)
+    np.testing.assert_allclose(np.asarray(z), ref, atol=1e-6)
+    assert np.all(_accepted(qps, z, y))
