@@ -15,10 +15,10 @@ from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
 from ..control import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
 from ..plants.analytic import analytic_arm_plant
+from ..report import time_call
 from ..simulate import Trajectory, sample_disturbance, simulate
 from ..spec import MPCSpec
 from .metrics import episode_metrics
-from .report import time_call
 
 CONTROLLERS = ("ideal", "time-triggered", "time-triggered (soft)", "smooth")
 """The three controllers of the paper's Section V and the soft-constrained time-triggered
