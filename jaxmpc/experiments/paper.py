@@ -30,8 +30,10 @@ per state row, cost about 20 times the hard ones at every sample."""
 SOFT_STATE_WEIGHT = 1e4
 """The soft baselines' L1 weight on a state-row violation (`MPCSpec.soft_state_weight`, rad
 of joint angle): cost per radian outside the joint box and sample, far above the hard OCP's
-state-row multipliers on the arm's tasks (so the penalty is exact where the hard OCP is
-feasible) and the stage costs they compete with (about 0.1 per sample)."""
+state-row multipliers on the arm's tasks, so the penalty is exact where the hard OCP is
+feasible (at the states where the hard time-triggered MPC of seed 0 solves, both tasks, its
+feasible OCPs' multipliers are at most 0.036 and the soft plans equal the hard ones to 1.3e-13),
+and above the stage costs they compete with (about 0.1 per sample)."""
 # The paper's solve times at delta = 0.1 s: 2.8 s for the nonlinear OCP, 0.3 s for the linear.
 PAPER_DELAYS = {
     "ideal": 0,
