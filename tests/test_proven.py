@@ -51,6 +51,7 @@ def test_setup_refuses_coulomb_friction_declared_linear():
         jaxmpc.setup(coulomb, linear_rows=(0,), **_kwargs(1))
 
 
+@pytest.mark.slow
 def test_probe_accepts_exact_rows_and_refutes_a_plant_that_differs():
     """The double integrator's rows, the arm's angle rows in RK4 and in the exact plant
     (`th+ = th + delta u` in both): no counterexample. A plant whose input gain is 1% off in
