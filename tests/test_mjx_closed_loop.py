@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc.arm.tasks import arm_setup, reaching_task
-from jaxmpc.experiments.mjx import mjx_plant
+from jaxmpc.arm.tasks import reaching_task
+from jaxmpc.experiments.mjx import mjx_arm_setup, mjx_plant
 from jaxmpc.experiments.paper import make_controller
 from jaxmpc.plants.mjx import randomize_params
 from jaxmpc.simulate import sample_disturbance, simulate
@@ -29,7 +29,7 @@ ETA_1 = 2e-3
 def problem():
     plant = mjx_plant("paper")
     task = reaching_task(STEPS, HORIZON)
-    setup = arm_setup(task.reference, eta_1=ETA_1, horizon=HORIZON, bound_samples=2000)
+    setup = mjx_arm_setup(task.reference, eta_1=ETA_1, horizon=HORIZON, bound_samples=2000)
     controller = make_controller("smooth", setup.spec, 3)
     w = sample_disturbance(jax.random.key(0), "uniform_ball", 1e-3, STEPS, 5, jnp.float64)
 
@@ -58,6 +58,8 @@ def test_smooth_mpc_closes_the_loop_on_mjx():
     # decreasing at every sample.
     assert e[0] == pytest.approx(2.828, abs=1e-3)
     assert e[-1] < 0.5 * e[0]
+    # The plant is MuJoCo, not the probed kinematic model: never called proven.
+    assert not np.any(np.asarray(traj.info.tube_proven))
     assert np.all(np.diff(e) < 0)
     # The plant's measured position is the forward kinematics of its angles.
     lengths = np.asarray(setup.params.model.lengths)

@@ -138,10 +138,22 @@ def mjx_closed_loop(controller, plant):
     )
 
 
+def mjx_arm_setup(reference, **kwargs):
+    """`tasks.arm_setup(reference, **kwargs)` for a loop on an MJX plant: the same problem and
+    tube, but `MPCSpec.linear_rows_checked = False`, so it reports "estimated". `arm_setup`
+    probes the angle rows against the exact kinematic plant; MuJoCo's dynamics (servo lag,
+    payload) are not that plant and were not probed."""
+    setup = arm_setup(reference, **kwargs)
+    return setup._replace(spec=setup.spec._replace(linear_rows_checked=False))
+
+
 def with_eta_1(setup, eta_1: float):
-    """`setup` with the tube's disturbance bound replaced: `eta_w = eta_1 + mismatch`."""
+    """`setup` with the tube's disturbance bound replaced: `eta_w = eta_1 + mismatch`. A
+    calibrated `eta_1` (as the MJX runs set it) is an estimate, so the tube is no longer called
+    proven (`MPCSpec.linear_rows_checked = False`)."""
     eta_w = jnp.asarray(eta_1 + setup.mismatch, setup.params.eta_w.dtype)
-    return setup._replace(params=setup.params._replace(eta_w=eta_w), eta_1=float(eta_1))
+    spec = setup.spec._replace(linear_rows_checked=False)
+    return setup._replace(spec=spec, params=setup.params._replace(eta_w=eta_w), eta_1=float(eta_1))
 
 
 def run_mjx_task(
@@ -173,12 +185,11 @@ def run_mjx_task(
     plant_params = plant.params if plant_params is None else plant_params
     lengths = arm_lengths(arm)
     task = mjx_task(task_name, arm, steps, horizon)
-    setup = arm_setup(
-        task.reference, eta_1=disturbance_eta, horizon=horizon, lengths=lengths, seed=seed
-    )
     # The MJX plant is not the model and was not probed, and eta_1 is calibrated: the same
     # tube, reported "estimated" (`MPCSpec.linear_rows_checked`).
-    setup = setup._replace(spec=setup.spec._replace(linear_rows_checked=False))
+    setup = mjx_arm_setup(
+        task.reference, eta_1=disturbance_eta, horizon=horizon, lengths=lengths, seed=seed
+    )
     loops = {} if loops is None else loops
     w = sample_disturbance(
         jax.random.key(seed), "uniform_ball", disturbance_eta, steps, kin.NX, jnp.float64
