@@ -35,7 +35,7 @@ from ..arm.tasks import Task, arm_setup, reaching_task, tracking_task
 from ..report import time_call
 from ..simulate import sample_disturbance, simulate
 from .metrics import episode_metrics
-from .paper import CONTROLLERS, PAPER_DELAYS, Run, make_controller
+from .paper import PAPER_CONTROLLERS, PAPER_DELAYS, Run, make_controller
 
 ARMS = ("paper", "ur5")
 # The paper's additive disturbance bound; applied to the plant's angles (MJX ignores w[:2]).
@@ -159,7 +159,7 @@ def with_eta_1(setup, eta_1: float):
 def run_mjx_task(
     task_name: str,
     arm: str = "paper",
-    controllers=CONTROLLERS,
+    controllers=PAPER_CONTROLLERS,
     steps: int = 300,
     eta_1: float | None = None,
     seed: int = 0,

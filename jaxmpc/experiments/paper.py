@@ -20,9 +20,12 @@ from ..simulate import Trajectory, sample_disturbance, simulate
 from ..spec import MPCSpec
 from .metrics import episode_metrics
 
+PAPER_CONTROLLERS = ("ideal", "time-triggered", "smooth")
+"""The three controllers of the paper's Section V (the default of `run_task`, the real-time
+study and the MJX runs)."""
 CONTROLLERS = ("ideal", "time-triggered", "time-triggered (soft)", "smooth")
-"""The three controllers of the paper's Section V and the soft-constrained time-triggered
-baseline (the demo's rows), by the names `make_controller` takes."""
+"""The demo's rows: the paper's three and the soft-constrained time-triggered baseline, by the
+names `make_controller` takes."""
 NAMES = ("ideal", "ideal (soft)", "time-triggered", "time-triggered (soft)", "smooth")
 """Every name `make_controller` takes: a baseline's soft-constrained variant is its name with
 " (soft)" (`SOFT_STATE_WEIGHT`). The soft ideal MPC is not in the demo: its QPs, with a slack
@@ -81,7 +84,7 @@ def closed_loop(controller: Controller, plant):
 
 def run_task(
     task_name: str,
-    controllers=CONTROLLERS,
+    controllers=PAPER_CONTROLLERS,
     delays: dict | None = None,
     tube: str = "robust",
     steps: int = 300,

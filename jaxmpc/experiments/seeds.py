@@ -17,7 +17,7 @@ from ..mpc import OCPStatus
 from ..plants.analytic import analytic_arm_plant
 from ..simulate import sample_disturbance
 from .metrics import episode_metrics
-from .paper import CONTROLLERS, PAPER_DELAYS, closed_loop, make_controller
+from .paper import PAPER_CONTROLLERS, PAPER_DELAYS, closed_loop, make_controller
 
 STATISTIC_KEYS = (
     "accumulated_cost",
@@ -66,7 +66,7 @@ def summarize(values) -> dict:
 
 def seed_statistics(
     task_name: str,
-    controllers=CONTROLLERS,
+    controllers=PAPER_CONTROLLERS,
     seeds: int = 20,
     steps: int = 300,
     eta_1: float = 0.001,
