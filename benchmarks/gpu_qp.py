@@ -54,6 +54,15 @@ def parse(argv):
     p.add_argument("--peer-batch", type=int, default=16384, help="peers on this many states")
     p.add_argument("--daqp-workers", type=int, default=None, help="default: every core")
     p.add_argument("--qpax-iters", type=int, default=15, help="see the docstring")
+    p.add_argument(
+        "--two-pass",
+        type=int,
+        default=None,
+        metavar="K",
+        help="also ADMM float32 in two passes: K iterations for the whole batch, then the full "
+        "limit for the members left at MAX_ITER only (gathered on the host)",
+    )
+    p.add_argument("--only-variants", action="store_true", help="skip the fixed cases")
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     return p.parse_args(argv)
 
@@ -69,6 +78,9 @@ VARIANTS = {
     # float64 data (linearize + condense in float64), ADMM and polish in float32, then a
     # float64 refinement of the active-set solution (ADMMOptions.compute_dtype).
     "mixed": {"compute_dtype": "float32"},
+    # The iterations alone (no polish, no rho update, a check every 50): their cost, not a
+    # solver (its answers rarely pass the acceptance test).
+    "iterations_only": {"polish": False, "adaptive_rho": False, "check_every": 50},
 }
 
 
@@ -145,6 +157,45 @@ def measures(z, status, iters, med, best, refs):
         row[f"max_du_solved_vs_{ref_name}"] = float(
             np.max(np.abs(z[:k][ok] - ref[:k][ok]), initial=0.0)
         )
+    return row
+
+
+def two_pass_case(name, f_first, f_full, params, states, dtype, repeats, refs):
+    """ADMM in two passes: `f_first` (a few iterations) on the whole batch, then `f_full` on
+    the members it left at MAX_ITER (gathered on the host, padded to a multiple of 256 so that
+    the second pass compiles once), cold again; timed end to end, host round trip included."""
+    x0s = states.astype(dtype)
+
+    def run():
+        z, status, iters = f_first(params, x0s)
+        status_h = np.array(status)  # writable copies
+        left = np.flatnonzero(status_h == 1)  # MAX_ITER
+        z, iters = np.array(z), np.array(iters)
+        if left.size:
+            size = -(-left.size // 256) * 256
+            idx = np.concatenate([left, np.full(size - left.size, left[0])])
+            z2, s2, it2 = jax.block_until_ready(f_full(params, x0s[idx]))
+            z[left] = np.asarray(z2)[: left.size]
+            status_h[left] = np.asarray(s2)[: left.size]
+            iters[left] += np.asarray(it2)[: left.size]
+        return z, status_h, iters, left.size
+
+    start = time.perf_counter()
+    run()  # compiles both passes (the second's size recurs: the same states)
+    compile_s = time.perf_counter() - start
+    ts = []
+    for _ in range(max(repeats, 1)):
+        start = time.perf_counter()
+        z, status, iters, second = run()
+        ts.append(time.perf_counter() - start)
+    row = {"case": name, "dtype": jnp.dtype(dtype).name, "compile_s": compile_s}
+    row.update(
+        measures(
+            np.asarray(z, np.float64), status, iters, float(np.median(ts)), float(np.min(ts)), refs
+        )
+    )
+    row["second_pass"] = int(second)
+    print(json.dumps(row), flush=True)
     return row
 
 
@@ -241,6 +292,33 @@ def main(argv=None):
     ref, *_ = timed(ref_ipm, (params64, states[:k]), 0)
     refs = {"ipm_f64": np.asarray(ref[0])}
     f_admm = pipeline(spec, "admm", args.admm_iters)
+    if args.two_pass:
+        f_first = pipeline(spec, "admm", args.two_pass)
+        name = f"admm_f32_two_pass{args.two_pass}_b{bmax}"
+        guarded(
+            lambda: two_pass_case(
+                name,
+                f_first,
+                f_admm,
+                params32,
+                states,
+                jnp.float32,
+                args.repeats,
+                refs,
+            ),
+            name,
+        )
+
+    def variant(v):
+        f = pipeline(spec, "admm", args.admm_iters, VARIANTS[v])
+        mixed = "compute_dtype" in VARIANTS[v]
+        p, dt = (params64, jnp.float64) if mixed else (params32, jnp.float32)
+        case(f"admm_{'mixed' if mixed else 'f32'}_{v}", f, p, states, dt, args.repeats)
+
+    if args.only_variants:
+        for v in args.variants:
+            variant(v)
+        return
     for B in sorted(args.batches, reverse=True):  # the headline size first
         case(f"admm_f32_b{B}", f_admm, params32, states[:B], jnp.float32, args.repeats)
     peer_states = states[: min(args.peer_batch, bmax)]
@@ -254,10 +332,7 @@ def main(argv=None):
     if z64 is not None:
         refs["admm_f64_full"] = z64
     for v in args.variants:
-        f = pipeline(spec, "admm", args.admm_iters, VARIANTS[v])
-        mixed = "compute_dtype" in VARIANTS[v]
-        p, dt = (params64, jnp.float64) if mixed else (params32, jnp.float32)
-        case(f"admm_{'mixed' if mixed else 'f32'}_{v}", f, p, states, dt, args.repeats)
+        variant(v)
     ipm_states = states[: args.ipm_batch or bmax]
     case("ipm_f64", ref_ipm, params64, ipm_states, jnp.float64, 1)
     if args.ipm_f32:

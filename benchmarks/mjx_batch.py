@@ -8,8 +8,9 @@ servo gain scaled by U(1 - spread, 1 + spread) (`randomize_params`), its own sen
 and a noise level scaled the same way; all worlds run the paper's reaching task with the smooth
 MPC (m = 3, robust tube) on the kinematic model and the same seeded disturbance. Compilation
 is timed apart from the runs (first call vs the median of `--repeats`); the final position
-errors are checked finite before any timing is reported. Prints one JSON row and writes
-`OUT/mjx_batch-<platform>.json` and `.md`.
+errors are checked finite before any timing is reported. float32 products run at
+`jax_default_matmul_precision = "highest"` (no TF32 on a GPU) unless `--tf32`. Prints one JSON
+row and writes `OUT/mjx_batch-<platform>.json` and `.md`.
 """
 
 import argparse
@@ -37,6 +38,7 @@ def parse(argv):
     p.add_argument("--qp-iterations", type=int, default=400, help="with --qp-method admm")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tf32", action="store_true", help="leave JAX's default matmul precision")
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     return p.parse_args(argv)
 
@@ -45,6 +47,8 @@ def main(argv=None) -> dict:
     args = parse(argv)
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
+    if not args.tf32:
+        jax.config.update("jax_default_matmul_precision", "highest")
     from jaxmpc.arm.tasks import arm_setup, reaching_task
     from jaxmpc.experiments.mjx import DISTURBANCE_ETA, mjx_plant, with_eta_1
     from jaxmpc.experiments.paper import make_controller
@@ -58,8 +62,10 @@ def main(argv=None) -> dict:
     task = reaching_task(args.steps, args.horizon)
     setup = arm_setup(task.reference, eta_1=DISTURBANCE_ETA, horizon=args.horizon, dtype=dtype)
     setup = with_eta_1(setup, args.eta_1)
-    if args.qp_method == "admm":
-        spec = setup.spec._replace(qp_method="admm", qp_iterations=args.qp_iterations)
+    if args.qp_method != "auto":  # "ipm" too (it was ignored once)
+        spec = setup.spec._replace(qp_method=args.qp_method)
+        if args.qp_method == "admm":
+            spec = spec._replace(qp_iterations=args.qp_iterations)
         setup = setup._replace(spec=spec)
     controller = make_controller("smooth", setup.spec, args.delay)
     key = jax.random.key(args.seed)
@@ -130,6 +136,7 @@ def main(argv=None) -> dict:
             np.sum(np.any((np.asarray(status) != 0) & np.asarray(solved), axis=-1))
         ),
         "jax": jax.__version__,
+        "matmul_precision": "default" if args.tf32 else "highest",
     }
     print(json.dumps(row))
     out = Path(args.out)

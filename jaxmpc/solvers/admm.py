@@ -152,8 +152,10 @@ def _check(data, sp, st: _State, step, opts: ADMMOptions, limits):
     def no_polish(_):
         return zu, yu, chk._replace(ok=jnp.asarray(False))
 
-    want = loose & ~chk.ok & opts.polish
-    zp, ypu, pchk = lax.cond(want, try_polish, no_polish, None)
+    if opts.polish:  # static: under vmap a cond computes both branches for the whole batch
+        zp, ypu, pchk = lax.cond(loose & ~chk.ok, try_polish, no_polish, None)
+    else:
+        zp, ypu, pchk = no_polish(None)
     use_p = pchk.ok & ~chk.ok
     best = jax.tree.map(lambda a, b: jnp.where(use_p, a, b), (zp, ypu, pchk), (zu, yu, chk))
     solved = chk.ok | pchk.ok
