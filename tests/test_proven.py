@@ -96,35 +96,41 @@ def test_hand_declared_friction_rows_are_not_proven():
 
 @pytest.mark.slow
 def test_samples_downgraded_where_assumptions_fail():
-    """The double integrator with probed rows, one vmapped loop over three fault schedules
-    (12 samples, m = 2): clean, every sample proven and the episode `PROVEN`; a late plan at
+    """The double integrator with probed rows, one vmapped loop over four fault schedules
+    (16 samples, m = 2): clean, every sample proven and the episode `PROVEN`; a late plan at
     sample 4, samples 4 and 5 (the late plan advanced) not proven; a disturbance 3 eta_1 at
     sample 7, samples 8 (the prediction error exceeds eta_w, the state leaves the tube) and 9
-    (still outside the tube of the plan made before the disturbance) not proven."""
+    (still outside the tube of the plan made before the disturbance) not proven; a push out of
+    the state box, a failed solve whose fallback plan is not proven while it is applied."""
     problem = jaxmpc.setup(double_integrator, linear_rows=(0, 1), **_kwargs(2))
     controller = jaxmpc.smooth_mpc(problem.spec, 2)
     plant = jaxmpc.additive_plant(double_integrator, 2, 1)
-    T = 12
+    T = 16
     w = jaxmpc.sample_disturbance(jax.random.key(1), "sphere", 1e-3, T, 2)
-    false = np.zeros((3, T), bool)
-    overrun, scale = false.copy(), np.ones((3, T))
+    false = np.zeros((4, T), bool)
+    overrun, scale = false.copy(), np.ones((4, T))
     overrun[1, 4] = True
     scale[2, 7] = 3.0
+    ws = jnp.stack([w] * 4).at[3, 5].set(jnp.array([0.0, 1.5]))  # v > 1: out of the box
     faults = Faults(
         jnp.asarray(overrun), jnp.asarray(false), jnp.asarray(false), jnp.asarray(scale)
     )
 
-    def run(f):
+    def run(f, w):
         return jaxmpc.simulate(
             controller, plant, jnp.array([0.5, 0.0]), w, problem.params, faults=f
         )
 
-    info = jax.jit(jax.vmap(run))(faults).info
+    info = jax.jit(jax.vmap(run))(faults, ws).info
     proven = np.asarray(info.tube_proven)
     not_proven = [np.nonzero(~row)[0].tolist() for row in proven]
-    assert not_proven == [[], [4, 5], [8, 9]], not_proven
+    assert not_proven[:3] == [[], [4, 5], [8, 9]], not_proven
     assert np.nonzero(np.asarray(info.disturbance_exceeded[2]))[0].tolist() == [8]
     assert np.nonzero(np.asarray(info.tube_violated[2]))[0].tolist() == [8, 9]
     assert not np.any(np.asarray(info.tube_violated[:2]))
+    # A failed solve's fallback plan is never proven while it is applied (2 samples later).
+    failed = np.nonzero(np.asarray(info.solved[3]) & np.asarray(info.fallback[3]))[0]
+    applied = [k for k in failed if k + 2 < T]
+    assert applied and all(not proven[3, k + 2 : k + 4].any() for k in applied), not_proven[3]
     labels = [tube_basis(jax.tree.map(lambda a, i=i: a[i], info)) for i in range(3)]
-    assert labels == [PROVEN] + ["estimated (proven 10 of 12 samples)"] * 2, labels
+    assert labels == [PROVEN] + ["estimated (proven 14 of 16 samples)"] * 2, labels
