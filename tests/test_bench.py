@@ -113,3 +113,43 @@ def test_qpax_peer_matches_clarabel():
     z, y, _, iters = jax.jit(jax.vmap(lambda q: peers.qpax_solve(q, 1e-9, 15)))(data)
     np.testing.assert_allclose(np.asarray(z), ref, atol=1e-6)
     assert np.all(_accepted(qps, z, y))
+
+
+@pytest.mark.slow  # compiles the OCP-2 pipeline with ADMM, the IPM and qpax (~2 min on 2 cores)
+def test_gpu_qp_script_end_to_end(tmp_path):
+    """`benchmarks/gpu_qp.py` at a tiny size with both peers: every case runs and writes its
+    row; the float64 answers of ADMM, the IPM, DAQP and qpax agree (DAQP is C code of its own)."""
+    import json
+
+    import jax
+
+    require("qpax")
+    _load_bench()
+    import gpu_qp
+
+    precision = jax.config.jax_default_matmul_precision
+    try:
+        gpu_qp.main(
+            "--batches 4 --ref-batch 4 --repeats 0 --variants --peer-batch 4 "
+            f"--daqp-workers 1 --out {tmp_path}".split()
+        )
+    finally:
+        jax.config.update("jax_default_matmul_precision", precision)
+    written = json.loads((tmp_path / "gpu_qp-cpu.json").read_text())
+    rows = {r["case"]: r for r in written["rows"]}
+    assert set(rows) == {
+        "admm_f32_b4",
+        "daqp_pool_w1",
+        "qpax_f32",
+        "qpax_f64",
+        "admm_f64",
+        "ipm_f64",
+    }, rows
+    assert written["meta"]["versions"]["daqp"] and written["meta"]["versions"]["qpax"]
+    for name, row in rows.items():
+        assert row["solved_fraction"] == 1.0, (name, row)
+    for name in ("daqp_pool_w1", "qpax_f64", "admm_f64"):
+        assert rows[name]["max_du_vs_ipm_f64"] <= 1e-6, (name, rows[name])
+    for name in ("admm_f32_b4", "qpax_f32"):
+        assert rows[name]["max_du_vs_ipm_f64"] <= 1e-2, (name, rows[name])
+    assert "vs_daqp" in rows["admm_f64"]
