@@ -515,3 +515,68 @@ def test_empty_problems_do_not_crash():
     )  # fmt: skip
     assert done.returncode == 0, (done.returncode, done.stderr[-3000:])
     assert "EMPTY OK" in done.stdout
+
+
+_solve_jit = jax.jit(solve_qp)
+_accept_jit = jax.jit(accept, static_argnums=3)
+
+
+@functools.cache
+def _qp_check_call(dtype, p):
+    vec = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    return jax.ffi.ffi_call(
+        native.target("qp_check", dtype),
+        (vec(3), vec(2, p), vec(2, p)),
+        vmap_method="broadcast_all",
+    )
+
+
+@needs_native
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_cpp_acceptance_test_equals_the_jax_one(dtype):
+    """The C++ test alone (`qp_check`, which the JAX active-set rounds call on a CPU) against
+    `jaxmpc.solvers.accept` on candidates of every kind: near-optimal, perturbed, with NaN,
+    loose and infinite bounds, rows scaled over 1e-6..1e6, and `convex` off: the verdict, both
+    residuals and each side's excess and limit."""
+    rng = np.random.default_rng(11)
+    n, m = 6, 5
+    tol = floor_tol(1e-7, dtype)
+    for trial in range(24):
+        F = rng.normal(size=(n, n))
+        d = {"H": F @ F.T + 0.1 * np.eye(n), "g": rng.normal(size=n)}
+        d["C"] = rng.normal(size=(m, n)) * np.logspace(-6, 6, m)[:, None] ** (trial % 2)
+        d["l"] = np.r_[-np.inf, -1.0, -1e9, 0.3, -2.0]
+        d["u"] = np.r_[1.0, np.inf, 1e19, 0.3, 2.0]
+        d["lb"], d["ub"] = -np.ones(n), np.r_[np.ones(n - 1), np.inf]
+        qp = drop_huge_bounds(QP(*(jnp.asarray(d[k], dtype) for k in KEYS)))
+        ref = _solve_jit(qp)  # a near-optimal candidate, then perturbed ones
+        z = np.asarray(ref.z) + (trial % 3 > 0) * 1e-4 * rng.normal(size=n)
+        y = np.concatenate([ref.y, ref.y_box]) * (1.0 + (trial % 4 == 3) * rng.normal(size=m + n))
+        if trial % 6 == 5:
+            z[trial % n] = np.nan
+        z, y = jnp.asarray(z, dtype), jnp.asarray(y, dtype)
+        convex = trial % 5 != 4
+        want = _accept_jit(qp, z, y, tol, jnp.asarray(convex))
+        H, g, C = qp.H, qp.g, qp.C
+        lo, hi = jnp.concatenate([qp.l, qp.lb]), jnp.concatenate([qp.u, qp.ub])
+        verdict, excess, limit = _qp_check_call(dtype, m + n)(
+            H, g, C, lo, hi, z, y, jnp.asarray(convex, jnp.int32), tol=np.float64(tol)
+        )
+        assert bool(verdict[0] > 0) == bool(want.ok), trial
+        rtol = 1e-10 if dtype == jnp.float64 else 1e-4
+        # Residuals at roundoff level differ by the order of summation: absolute to the
+        # magnitude of the products.
+        an, yn = np.abs(np.nan_to_num(np.asarray(z, np.float64))), np.abs(np.asarray(y, np.float64))
+        mags = [np.abs(d["H"]) @ an, np.abs(d["C"]).T @ yn[:m], np.abs(d["C"]) @ an]
+        atol = 100 * float(jnp.finfo(dtype).eps) * (1.0 + max(np.max(v) for v in mags))
+        for got, ref_v in [(verdict[1], want.primal_residual), (verdict[2], want.dual_residual)]:
+            np.testing.assert_allclose(got, ref_v, rtol=rtol, atol=atol, equal_nan=True)
+        np.testing.assert_allclose(limit, want.limit, rtol=rtol, equal_nan=True)
+        fin = np.isfinite(np.asarray(want.excess))
+        np.testing.assert_array_equal(np.isfinite(np.asarray(excess)), fin)
+        # Each side's excess to the roundoff of its own row's product (|A_i| |z|).
+        row_mag = np.concatenate([np.abs(d["C"]) @ an, an])
+        side_tol = np.stack([row_mag, row_mag])[fin] * 100 * float(jnp.finfo(dtype).eps)
+        side_tol += rtol * np.abs(np.asarray(want.excess)[fin])
+        diff = np.abs(np.asarray(excess, np.float64)[fin] - np.asarray(want.excess)[fin])
+        assert np.all(diff <= side_tol + atol), (trial, np.max(diff - side_tol))

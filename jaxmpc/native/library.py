@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-_KERNELS = ("condense", "dual_active_set")
+_KERNELS = ("condense", "dual_active_set", "qp_check")
 # The thread pool's C functions (src/thread_pool.h): not FFI targets, never registered.
 _POOL_SYMBOLS = ("jaxmpc_native_get_threads", "jaxmpc_native_set_threads")
 _DTYPES = {np.dtype(np.float32): "f32", np.dtype(np.float64): "f64"}

@@ -84,13 +84,15 @@ def accept(qp, z, y, tol: float, convex) -> Verdict:
     return accept_rows(*rows(qp), z, y, tol, convex)
 
 
-def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
-    """`accept` on the stacked rows: ``lo, hi: (p,)`` the bounds of ``[C; I]``."""
+def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex, symmetric: bool = False) -> Verdict:
+    """`accept` on the stacked rows: ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``symmetric``
+    (static): ``H`` is symmetric already (its symmetric part is not formed again)."""
     dtype = z.dtype
     rho = dtype_settings(dtype).roundoff
     m = C.shape[0]
     absC, absz, absy = jnp.abs(C), jnp.abs(z), jnp.abs(y)
-    Hs = 0.5 * (H + H.T)
+    Hs = H if symmetric else 0.5 * (H + H.T)
+    Hz = Hs @ z
     a = jnp.concatenate([C @ z, z])
     mag = jnp.concatenate([absC @ absz, absz])
     scale = jnp.minimum(
@@ -109,12 +111,15 @@ def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
     )
     comp = y_rel * rel_slack
     Aty = C.T @ y[:m] + y[m:]
-    r_d = Hs @ z + g + Aty
-    d_scale = jnp.maximum(jnp.maximum(jnp.abs(g), jnp.abs(Hs) @ absz), absC.T @ absy[:m] + absy[m:])
-    # NaN in data or answer: every comparison below is False, and the sum catches the rest.
-    finite = jnp.isfinite(
-        jnp.sum(Hs) + jnp.sum(g) + jnp.sum(C) + jnp.sum(z) + jnp.sum(y)
-    ) & ~jnp.any(jnp.isnan(lo) | jnp.isnan(hi))
+    r_d = Hz + g + Aty
+    absH_z = jnp.abs(Hs) @ absz
+    d_scale = jnp.maximum(jnp.maximum(jnp.abs(g), absH_z), absC.T @ absy[:m] + absy[m:])
+    # NaN in data or answer: every comparison below is False. A non-finite entry of H or C
+    # makes its row's |H| |z| or |C| |z| non-finite (inf * 0 is NaN), so these sums catch the
+    # data as well as the answer.
+    finite = jnp.isfinite(jnp.sum(mag) + jnp.sum(absH_z) + jnp.sum(g) + jnp.sum(y)) & ~jnp.any(
+        jnp.isnan(lo) | jnp.isnan(hi)
+    )
     ok = (
         jnp.all(excess <= 0.0)
         & jnp.all(jnp.abs(r_d) <= tol * (1.0 + d_scale))
@@ -129,13 +134,36 @@ def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
 
 def is_convex(H) -> Array:
     """bool: ``H: (n, n)`` is positive semidefinite to ``Settings.convex_shift`` (its shifted
-    Cholesky factorization is finite). Empty ``H`` is convex."""
+    Cholesky factorization is finite). Empty ``H`` is convex.
+
+    Under ``vmap`` on a CPU the factorizations run one after another (``lax.map``), never as
+    one batched LAPACK call: jaxlib 0.10 spreads a batched factorization over XLA's CPU thread
+    pool and waits for it there, and two such calls at once (this test beside a method's
+    own factorization) deadlock a pool of two threads."""
     if H.shape[0] == 0:
         return jnp.asarray(True)
+    return _is_convex(H)
+
+
+def _convex_one(H):
     shift = dtype_settings(H.dtype).convex_shift * (1.0 + jnp.max(jnp.abs(H)))
     Hs = 0.5 * (H + H.T) + shift * jnp.eye(H.shape[0], dtype=H.dtype)
     L = lax.linalg.cholesky(Hs, symmetrize_input=False)
     return jnp.all(jnp.isfinite(jnp.diagonal(L)))
+
+
+@jax.custom_batching.custom_vmap
+def _is_convex(H):
+    return _convex_one(H)
+
+
+@_is_convex.def_vmap
+def _is_convex_batched(axis_size, in_batched, H):
+    (batched,) = in_batched
+    if not batched:
+        return _is_convex(H), False
+    one_by_one = lambda H: lax.map(_convex_one, H)  # noqa: E731
+    return lax.platform_dependent(H, cpu=one_by_one, default=jax.vmap(_convex_one)), True
 
 
 def primal_certificate(C, lo, hi, y) -> Array:

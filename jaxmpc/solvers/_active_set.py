@@ -23,8 +23,8 @@ multipliers) steps on one Cholesky factorization:
 
 with ``H_P = P H P + (I - P)``, ``C_a = diag(a) C P`` (``a``: the active rows), ``q = P (H z_b +
 g)``, ``r = a (b - C z_b)`` (``b``: the active sides' bounds) and ``y_0`` the given multipliers.
-Where no row is active (a cold start without equality rows, a warm one with box sides alone) a
-``lax.cond`` takes one Cholesky of ``H_P`` and no steps. Each step solves the stationarity
+Where no row is active (a cold start without equality rows, a warm one with box sides alone) the
+factorization is ``H_P``'s and a ``lax.cond`` skips the steps. Each step solves the stationarity
 exactly and contracts the constraint error by about ``1 / (1 + rho sigma)`` (``sigma``: the
 smallest nonzero eigenvalue of ``C_a H_P^{-1} C_a'``); dependent active rows (a degenerate
 vertex) need no special case, and of their many multiplier splits the steps keep the one nearest
@@ -34,7 +34,10 @@ The box multipliers are ``y_box = -(H z + g + C'y)`` on fixed variables.
 
 The check (``check``): the one acceptance test of every method (:func:`._acceptance.accept`:
 per-row feasibility, per-column stationarity, complementarity, everything finite, ``H``
-convex), in the given units; inactive sides carry ``y = 0`` exactly. A wrong active set, a
+convex), in the given units; inactive sides carry ``y = 0`` exactly. The convexity
+factorization runs only for a candidate that passes the rest or whose own factorization broke
+(most rounds of a wrong set do neither: a Cholesky saved), so such a candidate of a nonconvex
+problem reads NOT_CONVEX and any other rejected one MAX_ITER. A wrong active set, a
 singular reduced Hessian or too few steps for a badly conditioned set fail it (non-finite,
 infeasible or wrong sign); :mod:`._active_set_iter` then corrects the set.
 """
@@ -49,6 +52,7 @@ from jax import lax
 from jax.scipy.linalg import cho_solve
 
 import jaxmpc.solvers._acceptance as _acceptance
+import jaxmpc.solvers._native_qp as _native_qp
 
 from ._contract import MethodResult
 from .settings import dtype_settings, floor_tol
@@ -60,7 +64,7 @@ Array = jax.Array
 class Data(NamedTuple):
     """The problem as the steps read it: ``H: (n, n)`` symmetric, ``g: (n,)``, ``C: (m, n)``,
     ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
-    equality rows; ``convex``: bool, ``H`` shown positive semidefinite; ``bad``: bool, NaN or
+    equality rows; ``bad``: bool, NaN or
     inf in ``H, g, C`` or NaN in a bound; ``qp``: the problem
     as given (the acceptance test reads it); ``tol``: static, floored."""
 
@@ -70,7 +74,6 @@ class Data(NamedTuple):
     lo: Array
     hi: Array
     eq: Array
-    convex: Array
     bad: Array
     qp: tuple
     tol: float
@@ -101,7 +104,7 @@ class Check(NamedTuple):
 
 
 def prepare(qp, tol: float) -> Data:
-    """``Data`` of a validated ``QP`` with huge bounds dropped (one convexity factorization)."""
+    """``Data`` of a validated ``QP`` with huge bounds dropped."""
     H, g, C, l, u, lb, ub = qp
     lo, hi = jnp.concatenate([l, lb]), jnp.concatenate([u, ub])
     tol = floor_tol(tol, g.dtype)
@@ -109,8 +112,7 @@ def prepare(qp, tol: float) -> Data:
     bad = ~jnp.isfinite(jnp.sum(Hs) + jnp.sum(g) + jnp.sum(C)) | jnp.any(
         jnp.isnan(lo) | jnp.isnan(hi)
     )
-    convex = _acceptance.is_convex(jnp.where(bad, 0.0, Hs))
-    return Data(Hs, g, C, lo, hi, lo == hi, convex, bad, tuple(qp), tol)
+    return Data(Hs, g, C, lo, hi, lo == hi, bad, tuple(qp), tol)
 
 
 def guess(d: Data, y0, yb0) -> Sides:
@@ -138,35 +140,32 @@ def solve_on(d: Data, s: Sides, y_start):
     HP = P[:, None] * H * P[None, :] + jnp.diag(1.0 - P)
     q = P * (H @ zb + g)
 
-    def box_only():  # no active row: one Cholesky of H_P, no multiplier steps
-        return cho_solve((_cholesky(HP), True), q), jnp.zeros((m,), dtype)
-
-    if not m:
-        w, y = box_only()
-    else:
-        rows = lambda: _with_rows(d, s, b, HP, P, zb, q, y_start)  # noqa: E731
-        w, y = lax.cond(jnp.any(act[:m]), rows, box_only)
-    z = zb - P * w
-    y_box = jnp.where(fixed, -(H @ z + g + C.T @ y), 0.0)
-    return z, y, y_box
-
-
-def _with_rows(d: Data, s: Sides, b, HP, P, zb, q, y_start):
-    """``(w: (n,), y: (m,))`` of ``solve_on`` where rows are active: augmented Lagrangian
-    steps on one Cholesky factorization of ``H_P + rho C_a'C_a``."""
-    C, m, dtype = d.C, d.C.shape[0], d.g.dtype
-    a = (s.dn | s.up)[:m].astype(dtype)
+    a = act[:m].astype(dtype)
     Ca = a[:, None] * C * P[None, :]
     rb = a * (b[:m] - C @ zb)
     CtC = Ca.T @ Ca
     cfg = dtype_settings(dtype)
-    rho = cfg.as_rho * jnp.max(jnp.diag(HP)) / (1e-30 + jnp.max(jnp.diag(CtC)))
+    ctc = jnp.max(jnp.diag(CtC), initial=0.0)
+    rho = jnp.where(ctc > 0, cfg.as_rho * jnp.max(jnp.diag(HP)) / jnp.where(ctc > 0, ctc, 1.0), 0.0)
+    # One factorization outside the cond (with no active row, CtC = 0 and it is H_P's): under
+    # vmap both branches run, and two independent batched LAPACK factorizations at once can
+    # deadlock jaxlib 0.10's CPU thread pool (each waits for work queued behind the other).
     L = _cholesky(HP + rho * CtC)
-    y = a * y_start  # of a dependent set, the split nearest the start
-    for _ in range(cfg.as_steps):
-        w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
-        y = y - rho * (Ca @ w + rb)
-    return w, a * y
+
+    def steps():  # augmented Lagrangian steps on the one factorization
+        y = a * y_start  # of a dependent set, the split nearest the start
+        for _ in range(cfg.as_steps):
+            w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
+            y = y - rho * (Ca @ w + rb)
+        return w, a * y
+
+    def box_only():  # no active row: no multiplier steps
+        return cho_solve((L, True), q), jnp.zeros((m,), dtype)
+
+    w, y = lax.cond(jnp.any(act[:m]), steps, box_only) if m else box_only()
+    z = zb - P * w
+    y_box = jnp.where(fixed, -(H @ z + g + C.T @ y), 0.0)
+    return z, y, y_box
 
 
 def _cholesky(M):
@@ -179,12 +178,25 @@ def check(d: Data, s: Sides, z, y, y_box) -> Check:
     """The acceptance test of ``(z, y, y_box)`` and the wrong-sign multipliers of the active
     sides ``s`` (for the correction of a rejected set)."""
     yy = jnp.concatenate([y, y_box])
-    v = _acceptance.accept(d.qp, z, yy, d.tol, d.convex)
+    args = (d.H, d.g, d.C, d.lo, d.hi, z, yy)
+    if _native_qp.usable(d):
+        v = lax.platform_dependent(
+            *args,
+            cpu=lambda *a: _native_qp.accept_rows(*a, d.tol, True),
+            default=lambda *a: _acceptance.accept_rows(*a, d.tol, True, symmetric=True),
+        )
+    else:
+        v = _acceptance.accept_rows(*args, d.tol, True, symmetric=True)
+    # Convexity last, only for a candidate that passed the rest or whose factorization broke
+    # (a non-finite candidate of finite data).
+    ask = (v.ok | ~jnp.all(jnp.isfinite(z))) & ~d.bad
+    convex = lax.cond(ask, lambda: _acceptance.is_convex(d.H), lambda: jnp.asarray(True))
+    v = v._replace(ok=v.ok & convex)
     # Wrong sign: y < 0 on an upper side, y > 0 on a lower side (equality rows: free sign).
     wrong = jnp.where(d.eq, 0.0, jnp.where(s.up, -yy, jnp.where(s.dn, yy, 0.0)))
     y_slack = d.tol * (1.0 + jnp.max(jnp.abs(yy), initial=0.0))
     failure = jnp.where(
-        d.bad, QPStatus.NUMERICAL_ERROR, jnp.where(d.convex, QPStatus.MAX_ITER, QPStatus.NOT_CONVEX)
+        d.bad, QPStatus.NUMERICAL_ERROR, jnp.where(convex, QPStatus.MAX_ITER, QPStatus.NOT_CONVEX)
     )
     return Check(v.ok, v.primal_residual, v.dual_residual, v.excess, wrong, y_slack, failure)
 

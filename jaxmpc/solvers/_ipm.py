@@ -117,6 +117,7 @@ def solve_method(qp, warm, max_iter: int, tol: float) -> MethodResult:
     units), then the acceptance test in the given units: SOLVED only where the answer passes
     it, an infeasibility status only with a certificate that passes it (else MAX_ITER)."""
     m = qp.C.shape[0]
+    convex = _acceptance.is_convex(qp.H)
     data, sc = _scaling.equilibrate(qp)
     if warm is not None:
         z0, y0, yb0 = _scaling.scale_warm(sc, *warm)
@@ -126,7 +127,6 @@ def solve_method(qp, warm, max_iter: int, tol: float) -> MethodResult:
     z, y_row, y_box = _scaling.unscale(sc, st.z, st.y[:m], st.y[m:])
     y = jnp.concatenate([y_row, y_box])
     ray = sc.col * st.dz
-    convex = _acceptance.is_convex(qp.H)
     verdict_tol = Settings.make(qp.g.dtype, max_iter, tol).tol
     verdict = _acceptance.accept(qp, z, y, verdict_tol, convex)
     trivial = pb.flags[1] & ~pb.flags[0]

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import native
+from ._acceptance import Verdict
 from ._contract import MethodResult
 from .status import QPStatus
 
@@ -44,3 +45,24 @@ def solve(qp, tol: float, max_iter: int | None = None) -> MethodResult:
     status = jnp.where(checked[..., 0] > 0, QPStatus.SOLVED, failed).astype(jnp.int32)
     zero = jnp.zeros(jnp.shape(status), jnp.int32)
     return MethodResult(z, y, status, zero, checked[..., 1], checked[..., 2], act_lo, act_hi)
+
+
+def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
+    """:func:`._acceptance.accept_rows` computed by the kernel library's C++ test (one call;
+    ``src/qp_check.h``), for the CPU: the same formulas (``tests/test_native.py`` compares the
+    two), where the JAX one is some forty small XLA operations. Needs `usable`."""
+    dtype = g.dtype
+    p = lo.shape[0]
+    call = jax.ffi.ffi_call(
+        native.target("qp_check", dtype),
+        (
+            jax.ShapeDtypeStruct((3,), dtype),
+            jax.ShapeDtypeStruct((2, p), dtype),
+            jax.ShapeDtypeStruct((2, p), dtype),
+        ),
+        vmap_method="broadcast_all",
+    )
+    verdict, excess, limit = call(
+        H, g, C, lo, hi, z, y, jnp.asarray(convex, jnp.int32), tol=np.float64(tol)
+    )
+    return Verdict(verdict[..., 0] > 0, verdict[..., 1], verdict[..., 2], excess, limit)

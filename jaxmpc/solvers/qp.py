@@ -80,6 +80,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+import jaxmpc.solvers._acceptance as _acceptance
 import jaxmpc.solvers._active_set_iter as _active_set_iter
 import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._native_qp as _native_qp
@@ -282,7 +283,9 @@ def solve_qp(
         dtype = qp.g.dtype
         w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
         warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
-    if method == "ipm":
+    if qp.g.shape[0] == 0:  # no variables (e.g. an OCP with nu = 0): no method to run
+        out = _solve_empty(data, tol)
+    elif method == "ipm":
         out = _ipm.solve_method(data, warm, max_iter, tol)
     elif method == "admm":
         admm_warm = None if warm is None else (warm[0], jnp.concatenate(warm[1:]))
@@ -295,6 +298,29 @@ def solve_qp(
     else:
         out = _solve_auto(data, warm, max_iter, tol, options or ActiveSetOptions())
     return to_solution(qp, out)
+
+
+def _solve_empty(qp: QP, tol: float) -> MethodResult:
+    """A QP without variables (``n = 0``): ``z = ()`` is the only point; SOLVED where every
+    row's bounds hold ``0`` (the acceptance test), PRIMAL_INFEASIBLE with the ray of the
+    violated sides (checked), NUMERICAL_ERROR for a NaN bound."""
+    dtype = qp.g.dtype
+    z = jnp.zeros((0,), dtype)
+    zeros = jnp.zeros(qp.l.shape, dtype)
+    H, g, C, lo, hi = _acceptance.rows(qp)
+    verdict = _acceptance.accept(qp, z, zeros, tol, True)
+    ray = jnp.where(hi < 0, 1.0, jnp.where(lo > 0, -1.0, 0.0)).astype(dtype)
+    infeasible = _acceptance.primal_certificate(C, lo, hi, ray)
+    status = jnp.where(
+        verdict.ok,
+        QPStatus.SOLVED,
+        jnp.where(infeasible, QPStatus.PRIMAL_INFEASIBLE, QPStatus.NUMERICAL_ERROR),
+    ).astype(jnp.int32)
+    y = jnp.where(status == QPStatus.PRIMAL_INFEASIBLE, ray, zeros)
+    return MethodResult(
+        z, y, status, jnp.zeros((), jnp.int32), verdict.primal_residual,
+        verdict.dual_residual, (y < 0).astype(dtype), (y > 0).astype(dtype),
+    )  # fmt: skip
 
 
 def _solve_active_set(qp: QP, warm, tol: float, opts: ActiveSetOptions) -> MethodResult:
@@ -315,9 +341,11 @@ def _cold_start(qp: QP):
 
 
 def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
-    """The rule of `select_method`, one problem at a time: each stage behind a ``lax.cond``
-    on the previous stage's acceptance; the batched rule (``custom_vmap``) runs the interior
-    point method alone."""
+    """The rule of `select_method`, one problem at a time: the stages before the interior
+    point method, each behind a ``lax.cond`` on the previous stage's acceptance, then the
+    interior point method behind one more (kept out of the earlier conds: an untaken branch
+    that holds it still costs each call its buffers); the batched rule (``custom_vmap``) runs
+    the interior point method alone."""
     cold = warm is None
     start = _cold_start(qp) if cold else warm
     rounds = opts.cold_rounds if cold else opts.warm_rounds
@@ -330,32 +358,29 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     def then(result, fallback):
         return lax.cond(result.status == QPStatus.SOLVED, lambda: result, fallback)
 
-    def rounds_then_ipm(qp, start, d, s, first, chk):
-        best, _ = _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)
-        return then(best, lambda: ipm(qp, start))
-
     def rounds_path(qp, start):
         d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
-        return then(first, lambda: rounds_then_ipm(qp, start, d, s, first, chk))
+        more = lambda: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
+        return then(first, more)
 
-    def kernel_then_ipm(qp, start):
-        return then(_native_qp.solve(qp, tol), lambda: ipm(qp, start))
+    def kernel(qp, start):
+        return _native_qp.solve(qp, tol)
+
+    def before_ipm(qp, start):
+        if not _native_qp.usable(qp) or not small:
+            return rounds_path(qp, start)
+        if cold:
+            return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
+        # Warm: the warm start's own round first (most stop there); then, on a CPU, the kernel.
+        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
+        more = lambda qp, start: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
+        return then(first, lambda: lax.platform_dependent(qp, start, cpu=kernel, default=more))
 
     @jax.custom_batching.custom_vmap
     def run(qp, start):
         if cold and not small:
             return ipm(qp, start)
-        if not _native_qp.usable(qp) or not small:
-            return rounds_path(qp, start)
-        if cold:
-            return lax.platform_dependent(qp, start, cpu=kernel_then_ipm, default=rounds_path)
-        # Warm: the warm start's own round first (most stop there); then, on a CPU, the kernel.
-        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
-        tail = lambda qp, start: rounds_then_ipm(qp, start, d, s, first, chk)  # noqa: E731
-        later = lambda: lax.platform_dependent(  # noqa: E731
-            qp, start, cpu=kernel_then_ipm, default=tail
-        )
-        return then(first, later)
+        return then(before_ipm(qp, start), lambda: ipm(qp, start))
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):

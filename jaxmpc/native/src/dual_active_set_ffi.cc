@@ -7,6 +7,12 @@
 // act_hi (..., p), residuals (..., 3) = (accepted 1/0, primal residual, dual residual) of the
 // acceptance test (qp_check.h), status (...) a jaxmpc.QPStatus code (qp_status.h) and
 // iterations (...).
+//
+// The acceptance test alone (qp_check.h), for a candidate computed elsewhere (the JAX
+// active-set rounds on a CPU): arguments H, g, C, lo, hi as above, z (..., n), y (..., p),
+// convex (...) int32 (1: H shown positive semidefinite); attribute tol. Results verdict
+// (..., 3) = (accepted 1/0, primal residual, dual residual), excess and limit (..., 2, p)
+// (lower sides first), as jaxmpc.solvers.accept's Verdict.
 
 #include <cstdint>
 
@@ -86,9 +92,63 @@ constexpr auto dual_active_set_binding() {
       .template Ret<ffi::Buffer<ffi::S32>>();  // iterations ()
 }
 
+template <ffi::DataType DT>
+ffi::Error qp_check_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C,
+                         ffi::Buffer<DT> lo, ffi::Buffer<DT> hi, ffi::Buffer<DT> z,
+                         ffi::Buffer<DT> y, ffi::Buffer<ffi::S32> convex, double tol,
+                         ffi::ResultBuffer<DT> verdict, ffi::ResultBuffer<DT> excess,
+                         ffi::ResultBuffer<DT> limit) {
+  using T = ffi::NativeType<DT>;
+  auto gd = g.dimensions();
+  auto cd = C.dimensions();
+  if (gd.size() < 1 || cd.size() < 2)
+    return ffi::Error::InvalidArgument("qp_check: g must have rank >= 1, C >= 2");
+  const int64_t n = gd[gd.size() - 1], m = cd[cd.size() - 2], p = m + n;
+  int64_t batch = 1;
+  for (size_t k = 0; k + 1 < gd.size(); ++k) batch *= gd[k];
+  auto check = [&](int64_t begin, int64_t end) {
+    static thread_local jaxmpc::CheckWork<T> work;
+    for (int64_t b = begin; b < end; ++b) {
+      const jaxmpc::Verdict<T> v = jaxmpc::accept(
+          n, m, H.typed_data() + b * n * n, g.typed_data() + b * n, C.typed_data() + b * m * n,
+          lo.typed_data() + b * p, hi.typed_data() + b * p, z.typed_data() + b * n,
+          y.typed_data() + b * p, static_cast<T>(tol), convex.typed_data()[b] != 0, work,
+          excess->typed_data() + b * 2 * p, limit->typed_data() + b * 2 * p);
+      T* out = verdict->typed_data() + b * 3;
+      out[0] = v.ok ? T(1) : T(0);
+      out[1] = v.primal_residual;
+      out[2] = v.dual_residual;
+    }
+  };
+  if (!jaxmpc::parallel_for(batch, 4 * kMinChunk, check))
+    return ffi::Error::Internal("qp_check: a check failed (out of memory?)");
+  return ffi::Error::Success();
+}
+
+template <ffi::DataType DT>
+constexpr auto qp_check_binding() {
+  return ffi::Ffi::Bind()
+      .template Arg<ffi::Buffer<DT>>()  // H (n, n)
+      .template Arg<ffi::Buffer<DT>>()  // g (n,)
+      .template Arg<ffi::Buffer<DT>>()  // C (m, n)
+      .template Arg<ffi::Buffer<DT>>()  // lo (p,)
+      .template Arg<ffi::Buffer<DT>>()  // hi (p,)
+      .template Arg<ffi::Buffer<DT>>()  // z (n,)
+      .template Arg<ffi::Buffer<DT>>()  // y (p,)
+      .template Arg<ffi::Buffer<ffi::S32>>()  // convex ()
+      .template Attr<double>("tol")
+      .template Ret<ffi::Buffer<DT>>()  // (ok, primal residual, dual residual) (3,)
+      .template Ret<ffi::Buffer<DT>>()  // excess (2, p)
+      .template Ret<ffi::Buffer<DT>>();  // limit (2, p)
+}
+
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_dual_active_set_f64, dual_active_set_impl<ffi::F64>,
                               dual_active_set_binding<ffi::F64>());
 XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_dual_active_set_f32, dual_active_set_impl<ffi::F32>,
                               dual_active_set_binding<ffi::F32>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_qp_check_f64, qp_check_impl<ffi::F64>,
+                              qp_check_binding<ffi::F64>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxmpc_qp_check_f32, qp_check_impl<ffi::F32>,
+                              qp_check_binding<ffi::F32>());

@@ -42,10 +42,16 @@ inline T row_scale(const T* c, int64_t n) {
   return s < T(1) ? s : T(1);
 }
 
+// One side's limit: the violation the test allows.
+template <typename T>
+inline T side_limit(T bound, T scale, T mag, T tol) {
+  return tol * (scale + std::fabs(bound)) + roundoff<T>() * mag;
+}
+
 // One side's excess over its limit (> 0: violated beyond the test): `viol` = lo - a or a - hi.
 template <typename T>
 inline T side_excess(T viol, T bound, T scale, T mag, T tol) {
-  return viol - (tol * (scale + std::fabs(bound)) + roundoff<T>() * mag);
+  return viol - side_limit(bound, scale, mag, tol);
 }
 
 template <typename T>
@@ -82,9 +88,12 @@ inline T nan_max(T a, T b) {
   return a > b ? a : b;
 }
 
+// `excess`, `limit` (2 p each, lower sides first; nullptr: not written) receive each side's
+// excess over its limit (-inf on an infinite side) and the limit, as the JAX Verdict's.
 template <typename T>
 Verdict<T> accept(int64_t n, int64_t m, const T* H, const T* g, const T* C, const T* lo,
-                  const T* hi, const T* z, const T* y, T tol, bool convex, CheckWork<T>& w) {
+                  const T* hi, const T* z, const T* y, T tol, bool convex, CheckWork<T>& w,
+                  T* excess = nullptr, T* limit = nullptr) {
   const int64_t p = m + n;
   tol = floor_tol(tol);
   Verdict<T> out;
@@ -139,11 +148,15 @@ Verdict<T> accept(int64_t n, int64_t m, const T* H, const T* g, const T* C, cons
       const T b = side == 0 ? lo[i] : hi[i];
       const T y_rel = side == 0 ? y_lo : y_hi;
       T slack_rel = 1;
+      if (limit) limit[side * p + i] = side_limit(std::isfinite(b) ? b : T(0), scale, mag, tol);
+      if (excess) excess[side * p + i] = -std::numeric_limits<T>::infinity();
       if (std::isfinite(b)) {
         const T viol = side == 0 ? b - a : a - b;
         if (std::isnan(viol)) p_nan = true;
         p_res = viol > p_res ? viol : p_res;
-        if (!(side_excess(viol, b, scale, mag, tol) <= T(0))) ok = false;
+        const T over = side_excess(viol, b, scale, mag, tol);
+        if (excess) excess[side * p + i] = over;
+        if (!(over <= T(0))) ok = false;
         const T denom = scale + std::fabs(b) + mag;  // 0 only for an empty row at 0
         slack_rel = (-viol > 0 ? -viol : T(0)) / (denom > T(0) ? denom : T(1));
       }
