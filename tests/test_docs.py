@@ -28,6 +28,7 @@ FACES = {
     "jaxmpc.plants": "plants",
     "jaxmpc.experiments": "experiments",
     "jaxmpc.validation": "validation",
+    "jaxmpc.report": "report",
 }
 # The main entry points whose `Examples` run here, each with the example whose names it uses.
 EXAMPLES = {

@@ -162,7 +162,7 @@ THREADS = textwrap.dedent(
     assert results == [True] * 8, results
     assert native.status().loaded
     print(sorted(library.registrations.items()))
-    assert len(library.registrations) == 4, library.registrations
+    assert len(library.registrations) == 2 * len(library._KERNELS), library.registrations
     assert set(library.registrations.values()) == {1}, library.registrations
     print("THREADS OK")
     """
