@@ -77,8 +77,10 @@ class BuildNative(build_ext):
             super().build_extension(ext)
         except Exception as error:  # noqa: BLE001 - the extension is optional
             if ext.name.endswith("_v3"):
-                _say(f"the x86-64-v3 build failed ({error}); the portable build serves alone")
+                if not getattr(self, "_portable_failed", False):
+                    _say(f"the x86-64-v3 build failed ({error}); the portable build serves alone")
                 return
+            self._portable_failed = True
             _say(
                 f"the C++ kernels failed to build ({type(error).__name__}: {error}); jaxmpc "
                 "installs without them and runs on its pure-JAX path (jaxmpc.native.status())"

@@ -45,6 +45,7 @@ def test_build_without_a_compiler(tmp_path):
     assert built.returncode == 0, built.stderr[-3000:]
     assert not list((tmp_path / "jaxmpc/native").glob("_kernels*"))
     assert "jaxmpc.native: the C++ kernels failed to build" in built.stderr
+    assert "the portable build serves alone" not in built.stderr  # it failed too
     script = textwrap.dedent(
         f"""
         import jax
