@@ -66,6 +66,7 @@ def test_build_without_a_compiler(tmp_path):
     )
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "JAX_PLATFORMS": "cpu"}
     env.pop("JAXMPC_NATIVE_LIBRARY", None)
+    env.pop("JAXMPC_NATIVE", None)  # the reason must be the missing build, not the switch
     done = _run([sys.executable, "-c", script], cwd=tmp_path, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "REASON not built" in done.stdout
@@ -176,6 +177,7 @@ def test_threads_register_each_kernel_once():
         pytest.skip("jaxmpc.native is not built here")
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env.pop("JAXMPC_NATIVE_LIBRARY", None)
+    env.pop("JAXMPC_NATIVE", None)  # the reason must be the missing build, not the switch
     done = _run([sys.executable, "-c", THREADS], cwd=ROOT, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "THREADS OK" in done.stdout
