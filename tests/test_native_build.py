@@ -78,6 +78,7 @@ def fresh_loader(monkeypatch):
     of this process are not registered a second time)."""
     state, counts = library._state, dict(library.registrations)
     library._state = None
+    monkeypatch.delenv("JAXMPC_NATIVE", raising=False)  # the cases below set their own
     yield monkeypatch
     library._state = state
     library.registrations.clear()
