@@ -31,3 +31,23 @@ _cache = os.environ.get(
 jax.config.update("jax_compilation_cache_dir", _cache)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(params=["native", "pure-jax"])
+def native(request):
+    """The kernels as built (skipped where they are not), or turned off for the test as
+    `JAXMPC_NATIVE=0` would (`jaxmpc.native.available()` false at trace time)."""
+    import jaxmpc
+    from jaxmpc.native import library
+
+    state = library._state
+    if request.param == "native":
+        if not jaxmpc.native.available():
+            pytest.skip(f"jaxmpc.native: {jaxmpc.native.status().reason}")
+    else:
+        library._state = library.NativeStatus(False, False, False, None, "JAXMPC_NATIVE=0")
+    assert jaxmpc.native.available() == (request.param == "native")
+    yield request.param
+    library._state = state

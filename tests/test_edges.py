@@ -12,25 +12,9 @@ import numpy as np
 import pytest
 
 import jaxmpc
-from jaxmpc.native import library
 
 DELTA = 0.1
 INF = float("inf")
-
-
-@pytest.fixture(params=["native", "pure-jax"])
-def native(request):
-    """The kernels as built (skipped where they are not), or turned off for the test as
-    `JAXMPC_NATIVE=0` would (`jaxmpc.native.available()` false at trace time)."""
-    state = library._state
-    if request.param == "native":
-        if not jaxmpc.native.available():
-            pytest.skip(f"jaxmpc.native: {jaxmpc.native.status().reason}")
-    else:
-        library._state = library.NativeStatus(False, False, False, None, "JAXMPC_NATIVE=0")
-    assert jaxmpc.native.available() == (request.param == "native")
-    yield request.param
-    library._state = state
 
 
 def double_integrator(x, u, p):

@@ -10,24 +10,10 @@ import pytest
 from _refs import require
 
 import jaxmpc
-from jaxmpc.native import library
 from jaxmpc.ocp import SOFT_QUADRATIC, harden_solution, soften
 
 DELTA, N = 0.1, 5
 WEIGHT = 100.0
-
-
-@pytest.fixture(params=["native", "pure-jax"])
-def native(request):
-    """The kernels as built (skipped where they are not), or off as with `JAXMPC_NATIVE=0`."""
-    state = library._state
-    if request.param == "native":
-        if not jaxmpc.native.available():
-            pytest.skip(f"jaxmpc.native: {jaxmpc.native.status().reason}")
-    else:
-        library._state = library.NativeStatus(False, False, False, None, "JAXMPC_NATIVE=0")
-    yield request.param
-    library._state = state
 
 
 def _condensed(v0):

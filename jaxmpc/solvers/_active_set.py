@@ -63,10 +63,8 @@ Array = jax.Array
 
 class Data(NamedTuple):
     """The problem as the steps read it: ``H: (n, n)`` symmetric, ``g: (n,)``, ``C: (m, n)``,
-    ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool
-    equality rows; ``bad``: bool, NaN or
-    inf in ``H, g, C`` or NaN in a bound; ``qp``: the problem
-    as given (the acceptance test reads it); ``tol``: static, floored."""
+    ``lo, hi: (p,)`` the bounds of ``[C; I]``; ``eq: (p,)`` bool equality rows; ``bad``: bool,
+    NaN or inf in ``H, g, C`` or NaN in a bound; ``tol``: static, floored."""
 
     H: Array
     g: Array
@@ -75,7 +73,6 @@ class Data(NamedTuple):
     hi: Array
     eq: Array
     bad: Array
-    qp: tuple
     tol: float
 
 
@@ -112,7 +109,7 @@ def prepare(qp, tol: float) -> Data:
     bad = ~jnp.isfinite(jnp.sum(Hs) + jnp.sum(g) + jnp.sum(C)) | jnp.any(
         jnp.isnan(lo) | jnp.isnan(hi)
     )
-    return Data(Hs, g, C, lo, hi, lo == hi, bad, tuple(qp), tol)
+    return Data(Hs, g, C, lo, hi, lo == hi, bad, tol)
 
 
 def guess(d: Data, y0, yb0) -> Sides:
