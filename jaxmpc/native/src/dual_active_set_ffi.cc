@@ -28,6 +28,23 @@ namespace {
 // The fewest problems a task of the thread pool takes (thread_pool.h).
 constexpr int64_t kMinChunk = 4;
 
+// The sizes of a (batched) problem from g (..., n) and C (..., m, n); false for bad ranks.
+struct Sizes {
+  int64_t n = 0, m = 0, p = 0, batch = 1;
+};
+
+template <typename G, typename CC>
+bool sizes_of(const G& g, const CC& C, Sizes& out) {
+  auto gd = g.dimensions();
+  auto cd = C.dimensions();
+  if (gd.size() < 1 || cd.size() < 2) return false;
+  out.n = gd[gd.size() - 1], out.m = cd[cd.size() - 2], out.p = out.m + out.n;
+  // The batch from the leading dimensions (not element_count / n: n may be 0).
+  out.batch = 1;
+  for (size_t k = 0; k + 1 < gd.size(); ++k) out.batch *= gd[k];
+  return true;
+}
+
 template <ffi::DataType DT>
 ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C,
                                 ffi::Buffer<DT> lo, ffi::Buffer<DT> hi, double tol,
@@ -38,14 +55,10 @@ ffi::Error dual_active_set_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffe
                                 ffi::ResultBuffer<ffi::S32> status,
                                 ffi::ResultBuffer<ffi::S32> iterations) {
   using T = ffi::NativeType<DT>;
-  auto gd = g.dimensions();
-  auto cd = C.dimensions();
-  if (gd.size() < 1 || cd.size() < 2)
+  Sizes sz;
+  if (!sizes_of(g, C, sz))
     return ffi::Error::InvalidArgument("dual_active_set: g must have rank >= 1, C >= 2");
-  const int64_t n = gd[gd.size() - 1], m = cd[cd.size() - 2], p = m + n;
-  // The batch from the leading dimensions (not element_count / n: n may be 0).
-  int64_t batch = 1;
-  for (size_t k = 0; k + 1 < gd.size(); ++k) batch *= gd[k];
+  const int64_t n = sz.n, m = sz.m, p = sz.p, batch = sz.batch;
   // Problems independent of each other, each solved by its thread's own Solver (a workspace
   // only: the results do not depend on which thread solves which problem, nor on the number
   // of threads).
@@ -99,13 +112,10 @@ ffi::Error qp_check_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C
                          ffi::ResultBuffer<DT> verdict, ffi::ResultBuffer<DT> excess,
                          ffi::ResultBuffer<DT> limit) {
   using T = ffi::NativeType<DT>;
-  auto gd = g.dimensions();
-  auto cd = C.dimensions();
-  if (gd.size() < 1 || cd.size() < 2)
+  Sizes sz;
+  if (!sizes_of(g, C, sz))
     return ffi::Error::InvalidArgument("qp_check: g must have rank >= 1, C >= 2");
-  const int64_t n = gd[gd.size() - 1], m = cd[cd.size() - 2], p = m + n;
-  int64_t batch = 1;
-  for (size_t k = 0; k + 1 < gd.size(); ++k) batch *= gd[k];
+  const int64_t n = sz.n, m = sz.m, p = sz.p, batch = sz.batch;
   auto check = [&](int64_t begin, int64_t end) {
     static thread_local jaxmpc::CheckWork<T> work;
     for (int64_t b = begin; b < end; ++b) {
