@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import test_qp
 from test_native import random_ocp
 
 from jaxmpc import native
@@ -35,21 +36,11 @@ def default_threads():
 
 
 def random_qps(B, n=12, m=8, seed=0):
-    """Strictly convex QPs in the kernel's layout: H (B, n, n), g (B, n), C (B, m, n) and the
-    bounds lo, hi (B, m + n) of [C; I], with equality rows and infinite bounds."""
-    rng = np.random.default_rng(seed)
-    M = rng.normal(size=(B, n, n))
-    H = np.einsum("bki,bkj->bij", M, M) / n + 0.1 * np.eye(n)
-    g = rng.normal(size=(B, n))
-    C = rng.normal(size=(B, m, n))
-    z0 = rng.normal(size=(B, n))
-    cz = np.einsum("bij,bj->bi", C, z0)
-    lo = np.concatenate([cz - rng.uniform(0, 1, (B, m)), z0 - rng.uniform(0, 2, (B, n))], 1)
-    hi = np.concatenate([cz + rng.uniform(0, 1, (B, m)), z0 + rng.uniform(0, 2, (B, n))], 1)
-    lo[:, :2] = hi[:, :2] = cz[:, :2]  # equality rows
-    lo[:, 2:4] = -np.inf  # one-sided rows
-    hi[:, m : m + 3] = np.inf  # infinite variable bounds
-    return tuple(jnp.asarray(x) for x in (H, g, C, lo, hi))
+    """`test_qp.random_qps` (strictly convex, equality rows, one-sided rows, infinite variable
+    bounds) in the kernel's layout: H (B, n, n), g (B, n), C (B, m, n), lo, hi (B, m + n)."""
+    d = test_qp.random_qps(B, seed=seed, n=n, m=m)
+    lo, hi = np.concatenate([d["l"], d["lb"]], 1), np.concatenate([d["u"], d["ub"]], 1)
+    return tuple(jnp.asarray(x) for x in (d["H"], d["g"], d["C"], lo, hi))
 
 
 def kernel_call(H, g, C, lo, hi, max_iter=MAX_ITER):
