@@ -3,7 +3,7 @@
 Compilation is most of the suite's time. Two things cut it:
 
 * Compiled programs are cached on disk, so tests that build the same controller again (and later
-  runs) skip XLA compilation.
+  runs, and the processes the tests start) skip XLA compilation.
 * The CPU backend compiles with the legacy fusion emitters and without LLVM's optimization
   passes (`CODEGEN_FLAGS`): about a third of the compile time for the same programs. These flags
   change how XLA turns the (unchanged) HLO into machine code, not what it computes: results
@@ -25,12 +25,15 @@ if os.environ.get("JAXMPC_TEST_DEFAULT_CODEGEN") != "1":
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-_cache = os.environ.get(
+# One cache for the tests and the processes they start (the notebook's kernel, the CLI in a
+# subprocess: `jaxmpc.compile_cache` reads the same variable); `JAXMPC_COMPILE_CACHE=0`: none.
+os.environ.setdefault(
     "JAXMPC_COMPILE_CACHE", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax")
 )
-jax.config.update("jax_compilation_cache_dir", _cache)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+if os.environ["JAXMPC_COMPILE_CACHE"].strip().lower() not in ("", "0", "off", "false", "no"):
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAXMPC_COMPILE_CACHE"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 import pytest  # noqa: E402
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from test_qp import KEYS, clarabel_solve, ocp_qps, to_qp
 
+import jaxmpc
 from jaxmpc.solvers import QP, ActiveSetOptions, QPSolution, QPStatus, solve_qp
 
 COLD_ROUNDS = ActiveSetOptions().cold_rounds
@@ -94,13 +95,15 @@ def test_rejected_rounds_fall_back_with_certificates():
 
 
 def test_vmap_and_grad(case):
-    """Batched, the interior point method runs alone (the rounds' vmap rule): same optimum to
-    the tolerance. The implicit derivative of the cold active-set answer matches central
-    differences and the batched (interior point) one."""
+    """Batched (the vmap rule: the kernel for the batch on a CPU, else the interior point
+    method): same optimum to the tolerance. The implicit derivative of the cold active-set
+    answer matches central differences and the batched one."""
     d, qp, ref, sol = case
     qps = to_qp(d)
     bat = jax.jit(jax.vmap(solve_qp))(qps)
-    assert np.all(np.asarray(bat.status) == QPStatus.SOLVED) and int(bat.iterations[0]) > 0
+    kernel = jaxmpc.native.available() and jax.default_backend() == "cpu"
+    assert np.all(np.asarray(bat.status) == QPStatus.SOLVED)
+    assert (int(bat.iterations[0]) == 0) == kernel  # the kernel reports no iterations
     np.testing.assert_allclose(np.asarray(bat.z[0]), ref, atol=1e-8)
     v = jnp.asarray(np.random.default_rng(1).normal(size=qp.g.shape))
 

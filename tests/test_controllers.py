@@ -97,7 +97,10 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
 def test_robust_tube_holds_and_inputs_stay_in_bounds_under_disturbance():
     _, setup = reaching()
     eta_1 = 0.003
-    params = setup.params._replace(eta_w=jnp.asarray(eta_1 + setup.mismatch))
+    # eta_w of the params' own dtype (a weak-typed scalar would compile the loop again)
+    params = setup.params._replace(
+        eta_w=jnp.asarray(eta_1 + setup.mismatch, setup.params.eta_w.dtype)
+    )
     ws = disturbance_batch(jax.random.key(1), "bang_bang", eta_1, BATCH, STEPS)
     traj = batched("smooth", 3)(x0(), ws, params)
     thetas = np.asarray(traj.xs)[:, :, 2:]

@@ -118,7 +118,7 @@ def test_proven_tightening_equals_explicit_products_and_is_smaller(reaching, per
 
 def test_proven_tube_settles_where_the_estimated_one_does_not(reaching, period):
     _, setup = reaching
-    params = setup.params._replace(eta_w=jnp.asarray(UNSETTLED_ETA))
+    params = setup.params._replace(eta_w=jnp.asarray(UNSETTLED_ETA, setup.params.eta_w.dtype))
     estimated = _tighten(setup.spec._replace(linear_rows=None), params, period)
     assert not bool(estimated.settled) and not bool(estimated.proven)
     proven = _tighten(setup.spec, params, period)
@@ -129,7 +129,9 @@ def test_proven_tube_settles_where_the_estimated_one_does_not(reaching, period):
 def test_closed_loop_stays_inside_the_proven_tube(reaching):
     # At eta_1 = 0.01 the estimated tube is unsettled (previous test); the proven one holds.
     task, setup = reaching
-    params = setup.params._replace(eta_w=jnp.asarray(UNSETTLED_ETA + setup.mismatch))
+    params = setup.params._replace(
+        eta_w=jnp.asarray(UNSETTLED_ETA + setup.mismatch, setup.params.eta_w.dtype)
+    )  # the params' own dtype: the batched loop of test_controllers, not a recompile
     ws = disturbance_batch(jax.random.key(3), "sphere", UNSETTLED_ETA, _arm.BATCH, STEPS)
     traj = _arm.batched("smooth", M)(jnp.asarray(task.x0), ws, params)
     info = traj.info

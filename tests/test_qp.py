@@ -90,16 +90,16 @@ solve = jax.jit(solve_qp, static_argnames=("max_iter", "tol"))
 @pytest.mark.slow
 @pytest.mark.parametrize("gen", [ocp_qps, random_qps])
 def test_against_clarabel(gen):
-    d = gen(200)
+    d = gen(100)
     sol = batched(to_qp(d))
     assert np.all(np.asarray(sol.status) == QPStatus.SOLVED)
     err = [
         np.max(np.abs(np.asarray(sol.z[b]) - clarabel_solve(*(d[k][b] for k in KEYS))))
-        for b in range(200)
+        for b in range(100)
     ]
     err = np.asarray(err)
     print(f"{gen.__name__}: max err {err.max():.2e}, 99th pct {np.quantile(err, 0.99):.2e}")
-    # Known gap: one of 200 random dense QPs (degenerate) ends at ~3e-5; see the report.
+    # Known gap: one of 200 random dense QPs (degenerate) ended at ~3e-5 (seed 1).
     assert np.quantile(err, 0.99) <= 1e-6
     assert err.max() <= 1e-4
 

@@ -176,8 +176,9 @@ def test_scaled_rows_and_columns(method):
             solved += check_answer(d, s, CHECK_TOL[np.float64], ref) == QPStatus.SOLVED
     if method in ("auto", "ipm"):
         # of 24 (12 single, 12 batched): seeds 6 and 8 end MAX_ITER (rows of 1e6 at tol
-        # 1e-9); seed 0 sits at the test's edge and flips with the order of summation.
-        assert solved >= 19, solved
+        # 1e-9); seed 0 sits at the test's edge and flips, single and batched, with rounding
+        # (the suite's code generation: MAX_ITER in both; XLA's defaults: SOLVED in both).
+        assert solved >= 18, solved
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -60,6 +60,17 @@ def _clarabel_penalized(qp, weight):
     return np.asarray(sol.x[:n]), np.asarray(sol.x[n:]), str(sol.status)
 
 
+def _assert_multipliers(qp, z, y, y_box, tol=1e-7):
+    """`(y, y_box)` are KKT multipliers of `qp` at `z`: stationarity, a positive multiplier
+    only on an active upper side, a negative one only on an active lower side."""
+    H, g, C, l, u, lb, ub = (np.asarray(a) for a in qp)
+    z, y, y_box = (np.asarray(a) for a in (z, y, y_box))
+    np.testing.assert_allclose(H @ z + g + C.T @ y + y_box, 0.0, atol=tol)
+    for value, lower, upper, mult in ((C @ z, l, u, y), (z, lb, ub, y_box)):
+        assert np.all((mult <= tol) | (np.abs(value - upper) <= tol))
+        assert np.all((mult >= -tol) | (np.abs(value - lower) <= tol))
+
+
 @pytest.mark.parametrize("v0", [0.3, 1.2, -1.2])
 def test_soft_qp_is_the_penalized_problem(native, v0):
     """From `v = 0.3` the hard QP is feasible with active velocity rows; from `v = 1.2` it is
@@ -83,7 +94,10 @@ def test_soft_qp_is_the_penalized_problem(native, v0):
         assert int(hard.status) == int(jaxmpc.QPStatus.SOLVED)
         assert 0 < float(jnp.max(jnp.abs(hard.y))) < WEIGHT  # active rows, exact weight
         np.testing.assert_allclose(back.z, hard.z, atol=1e-7)
-        np.testing.assert_allclose(back.y, hard.y, atol=1e-6)
+        # rows 1, 3, 5 and the first inputs are active together (no LICQ): the multipliers
+        # are not unique, so each set is checked to be multipliers of the hard QP
+        for sol in (hard, back):
+            _assert_multipliers(qp, back.z, sol.y, sol.y_box)
         np.testing.assert_allclose(soft.z[n:], 0.0, atol=1e-9)
     else:
         assert int(hard.status) == int(jaxmpc.QPStatus.PRIMAL_INFEASIBLE)

@@ -51,9 +51,15 @@ def test_closed_loop_gradient_matches_central_differences(problem):
     theta = TunableWeights.from_params(task.params)
     rng = np.random.default_rng(0)
     d = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape)), theta)
-    grad = jax.jit(jax.grad(objective))(theta)
+    # The program `tune` compiles (its persistent-cache entry then serves the next test), and
+    # its values for the central differences: one compile for both.
+    value_and_grad = jax.jit(jax.value_and_grad(objective))
+    _, grad = value_and_grad(theta)
     ad = sum(jnp.sum(g * v) for g, v in zip(grad, d, strict=True))
-    f = jax.jit(objective)
+
+    def f(th):
+        return value_and_grad(th)[0]
+
     # A constraint turns active within ~1e-4 of this point along d (central differences with
     # h >= 1e-4 straddle that kink and settle 1.3% away): keep the step inside the smooth piece.
     h = 1e-5

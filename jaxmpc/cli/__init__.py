@@ -16,8 +16,12 @@ _FLOAT64_ONLY = ("validate", "faults", "mjx")
 def _configure(args) -> str:
     import jax
 
+    from .. import compile_cache
+
     float32 = getattr(args, "float32", False) and args.command not in _FLOAT64_ONLY
     jax.config.update("jax_enable_x64", not float32)
+    if not args.no_compile_cache:
+        compile_cache.enable()
     return "float32" if float32 else "float64"
 
 
@@ -163,6 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--version", action=_Version, help="the version and the native kernels' status"
+    )
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not use JAX's persistent compilation cache (default: on, in "
+        "$JAXMPC_COMPILE_CACHE or ~/.cache/jaxmpc/jax; jaxmpc.compile_cache)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_paper_commands(sub)

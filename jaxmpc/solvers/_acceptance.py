@@ -46,7 +46,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
+
+import jaxmpc.solvers._lapack as _lapack
 
 from .settings import dtype_settings
 
@@ -136,34 +137,13 @@ def is_convex(H) -> Array:
     """bool: ``H: (n, n)`` is positive semidefinite to ``Settings.convex_shift`` (its shifted
     Cholesky factorization is finite). Empty ``H`` is convex.
 
-    Under ``vmap`` on a CPU the factorizations run one after another (``lax.map``), never as
-    one batched LAPACK call: jaxlib 0.10 spreads a batched factorization over XLA's CPU thread
-    pool and waits for it there, and two such calls at once (this test beside a method's
-    own factorization) deadlock a pool of two threads."""
+    Under ``vmap`` on a CPU the factorizations run one after another (:mod:`._lapack`)."""
     if H.shape[0] == 0:
         return jnp.asarray(True)
-    return _is_convex(H)
-
-
-def _convex_one(H):
     shift = dtype_settings(H.dtype).convex_shift * (1.0 + jnp.max(jnp.abs(H)))
     Hs = 0.5 * (H + H.T) + shift * jnp.eye(H.shape[0], dtype=H.dtype)
-    L = lax.linalg.cholesky(Hs, symmetrize_input=False)
+    L = _lapack.cholesky(Hs)
     return jnp.all(jnp.isfinite(jnp.diagonal(L)))
-
-
-@jax.custom_batching.custom_vmap
-def _is_convex(H):
-    return _convex_one(H)
-
-
-@_is_convex.def_vmap
-def _is_convex_batched(axis_size, in_batched, H):
-    (batched,) = in_batched
-    if not batched:
-        return _is_convex(H), False
-    one_by_one = lambda H: lax.map(_convex_one, H)  # noqa: E731
-    return lax.platform_dependent(H, cpu=one_by_one, default=jax.vmap(_convex_one)), True
 
 
 def primal_certificate(C, lo, hi, y) -> Array:

@@ -49,9 +49,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jax.scipy.linalg import cho_solve
 
 import jaxmpc.solvers._acceptance as _acceptance
+import jaxmpc.solvers._lapack as _lapack
 import jaxmpc.solvers._native_qp as _native_qp
 
 from ._contract import MethodResult
@@ -152,12 +152,12 @@ def solve_on(d: Data, s: Sides, y_start):
     def steps():  # augmented Lagrangian steps on the one factorization
         y = a * y_start  # of a dependent set, the split nearest the start
         for _ in range(cfg.as_steps):
-            w = cho_solve((L, True), q + Ca.T @ (y - rho * rb))
+            w = _lapack.cho_solve(L, q + Ca.T @ (y - rho * rb))
             y = y - rho * (Ca @ w + rb)
         return w, a * y
 
     def box_only():  # no active row: no multiplier steps
-        return cho_solve((L, True), q), jnp.zeros((m,), dtype)
+        return _lapack.cho_solve(L, q), jnp.zeros((m,), dtype)
 
     w, y = lax.cond(jnp.any(act[:m]), steps, box_only) if m else box_only()
     z = zb - P * w
@@ -168,7 +168,7 @@ def solve_on(d: Data, s: Sides, y_start):
 def _cholesky(M):
     """Lower Cholesky factor of ``M``, symmetric by construction (``Data.H`` is symmetrized
     once, in ``prepare``): no second symmetrization (a transpose-add of ``n x n`` per round)."""
-    return lax.linalg.cholesky(M, symmetrize_input=False)
+    return _lapack.cholesky(M)
 
 
 def check(d: Data, s: Sides, z, y, y_box) -> Check:

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+import jaxmpc.solvers._lapack as _lapack
+
 from ._ipm_state import (
     DUAL_INFEASIBLE,
     IPM,
@@ -193,7 +195,7 @@ def direction(cx: Context, cfg: Settings, st: State, ms: Measure) -> Direction:
     D = jnp.where(proj, W, Ds[0] + Ds[1] + cx.d_eq)
     D, diag_eps = regularize(cx, cfg, st, D, jnp.where(pol, cx.prox, cx.reg))
     M = cx.H + (cx.C.T * D[:m]) @ cx.C + jnp.diag(D[m:] + diag_eps)
-    L = lax.linalg.cholesky(M, symmetrize_input=False)
+    L = _lapack.cholesky(M)
     zk0 = jnp.where(mode == POLISH, st.zc, st.z)
     yk0 = jnp.where(mode == POLISH, st.yc, a * y) * (W > 0) * ~start
     n_solves = jnp.where(pol, POLISH_SOLVES, jnp.where(start, 1, 2))
@@ -205,7 +207,7 @@ def direction(cx: Context, cfg: Settings, st: State, ms: Measure) -> Direction:
         w = fs * (rc + lam * ms.r) / s
         vec_n = jnp.where(proj, diag_eps * zk - cx.g, -ms.r_d)
         vec_p = jnp.where(proj, yk - Wb, w[0] - w[1] + cx.d_eq * ms.r_e)
-        x = jax.scipy.linalg.cho_solve((L, True), vec_n - cx.At(vec_p))
+        x = _lapack.cho_solve(L, vec_n - cx.At(vec_p))
         Ax = cx.A(x)
         ds = fs * (sgn * Ax + ms.r)
         dlam = -fs * (rc + lam * ds) / s

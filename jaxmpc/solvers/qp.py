@@ -59,9 +59,10 @@ The methods (``method=``; the result of each is a `_contract.MethodResult`, turn
   GPU.
 * ``"auto"`` (default): the rule of `select_method`, one problem at a time: the warm start's
   own round, then on a CPU the kernel (elsewhere more rounds), then the interior point method,
-  each behind a ``lax.cond`` on the previous stage's acceptance; under ``vmap`` (a cond with a
-  batched predicate runs both branches) the interior point method alone
-  (``jax.custom_batching.custom_vmap``).
+  each behind a ``lax.cond`` on the previous stage's acceptance. Under ``vmap`` (its own rule,
+  ``custom_vmap``): on a CPU one kernel call for the batch (over the kernel library's threads,
+  `jaxmpc.native.set_threads`), then the interior point method on the members it left
+  unaccepted only (:mod:`._rejected`); elsewhere the interior point method for every member.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -84,6 +85,7 @@ import jaxmpc.solvers._acceptance as _acceptance
 import jaxmpc.solvers._active_set_iter as _active_set_iter
 import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._native_qp as _native_qp
+import jaxmpc.solvers._rejected as _rejected
 import jaxmpc.solvers._scaling as _scaling
 
 from ._contract import QP, MethodResult, QPSolution, to_solution
@@ -207,10 +209,10 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
        rounds, from the warm set or, cold and ``n <= cold_max_n``, from the equality rows);
     3. ``"ipm"``, the interior point method, which alone may report infeasibility.
 
-    Under ``jax.vmap`` (a batch) the rule is ``["ipm"]``: a ``lax.cond`` with a batched
-    predicate runs both branches, so the stages before it would cost every member their time.
-    (The native kernel takes whole batches, spread over the cores, through
-    ``method="native"``.)
+    Under ``jax.vmap`` the rule is ``["native", "ipm"]`` on a CPU with the kernels (and
+    ``n <= cold_max_n``): one kernel call for the batch, then the interior point method for
+    the members it left unaccepted only; elsewhere ``["ipm"]`` (a ``lax.cond`` with a batched
+    predicate runs both branches: a stage before it would cost every member its time).
     Call it to see what a solve will run; shapes and dtype decide it, never values.
     """
     opts = ActiveSetOptions() if options is None else options
@@ -344,8 +346,9 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     """The rule of `select_method`, one problem at a time: the stages before the interior
     point method, each behind a ``lax.cond`` on the previous stage's acceptance, then the
     interior point method behind one more (kept out of the earlier conds: an untaken branch
-    that holds it still costs each call its buffers); the batched rule (``custom_vmap``) runs
-    the interior point method alone."""
+    that holds it still costs each call its buffers); the batched rule (``custom_vmap``): on a
+    CPU the kernel for the batch, then the interior point method on its rejected members
+    only; elsewhere the interior point method."""
     cold = warm is None
     start = _cold_start(qp) if cold else warm
     rounds = opts.cold_rounds if cold else opts.warm_rounds
@@ -385,7 +388,12 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
+        everyone = lambda qp, start: jax.vmap(ipm, in_axes=in_axes)(qp, start)  # noqa: E731
+        if _native_qp.usable(qp) and small:  # one kernel call, the IPM for its rejects only
+            rejects = lambda *a: _rejected.first_then_rejected(kernel, ipm, a, in_axes)  # noqa: E731
+            out = lax.platform_dependent(qp, start, cpu=rejects, default=everyone)
+        else:
+            out = everyone(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, start)

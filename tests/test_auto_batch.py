@@ -1,0 +1,69 @@
+"""`solve_qp(method="auto")` under `vmap` (its batched rule): on a CPU with the kernels, one
+kernel call for the batch and the interior point method for the members it left unaccepted
+only, in chunks; without them, the interior point method for everyone. Either way each member
+gets the answer and status it gets alone, and every SOLVED member passes the acceptance test."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpc.solvers import QP, QPStatus, accept, solve_qp
+
+B, N_VAR, M_ROW = 150, 4, 3
+INFEASIBLE = 140  # the last chunk of the fallback overlaps the one before it (64 a chunk)
+
+
+def mixed_batch(seed=0):
+    """`B` strictly convex QPs, `INFEASIBLE` of them (at random positions) with a row
+    `sum(z) >= 10` that the box `|z| <= 1` cannot meet; the mask of those."""
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(B, N_VAR, N_VAR))
+    H = np.einsum("bki,bkj->bij", M, M) + 0.5 * np.eye(N_VAR)
+    g = 3.0 * rng.normal(size=(B, N_VAR))
+    C = rng.normal(size=(B, M_ROW, N_VAR))
+    l, u = -np.ones((B, M_ROW)), np.ones((B, M_ROW))
+    bad = np.zeros(B, bool)
+    bad[rng.permutation(B)[:INFEASIBLE]] = True
+    C[bad, 0] = 1.0
+    l[bad, 0], u[bad, 0] = 10.0, np.inf
+    box = np.ones((B, N_VAR))
+    qps = QP(*(jnp.asarray(a) for a in (H, g, C, l, u, -box, box)))
+    return qps, bad
+
+
+def test_batch_equals_loop_with_rejected_members(native):
+    qps, bad = mixed_batch()
+    sol = jax.jit(jax.vmap(solve_qp))(qps)
+    one = jax.jit(solve_qp)
+    status = np.asarray(sol.status)
+    np.testing.assert_array_equal(status == QPStatus.PRIMAL_INFEASIBLE, bad)
+    np.testing.assert_array_equal(status == QPStatus.SOLVED, ~bad)
+    if native == "native":  # the kernel answered the feasible ones, the IPM the rest
+        iterations = np.asarray(sol.iterations)
+        assert np.all(iterations[~bad] == 0) and np.all(iterations[bad] > 0)
+    for b in range(B):
+        member = jax.tree.map(lambda a, b=b: a[b], qps)
+        alone = one(member)
+        assert int(alone.status) == status[b]
+        if not bad[b]:
+            np.testing.assert_allclose(np.asarray(sol.z[b]), np.asarray(alone.z), atol=1e-8)
+            y = jnp.concatenate([sol.y[b], sol.y_box[b]])
+            assert bool(accept(member, sol.z[b], y, 1e-9, True).ok)
+
+
+def test_batch_with_shared_data_and_a_nan_member():
+    """`H` and `C` shared by the batch (`in_axes=None`), one member with a NaN bound: that one
+    NUMERICAL_ERROR, the others SOLVED as alone (the kernel's path where it is built; the
+    pure-JAX batch is the test above's)."""
+    qps, _ = mixed_batch(seed=1)
+    shared = jax.tree.map(lambda a: a[0], qps)
+    u = jnp.ones((8, M_ROW)).at[3, 1].set(jnp.nan)
+    g = qps.g[:8]
+    f = jax.jit(jax.vmap(lambda g, u: solve_qp(shared._replace(g=g, l=-jnp.ones(M_ROW), u=u))))
+    sol = f(g, u)
+    status = np.asarray(sol.status)
+    assert status[3] == QPStatus.NUMERICAL_ERROR
+    assert np.all(np.delete(status, 3) == QPStatus.SOLVED)
+    for b in (0, 5):
+        alone = solve_qp(shared._replace(g=g[b], l=-jnp.ones(M_ROW), u=u[b]))
+        np.testing.assert_allclose(np.asarray(sol.z[b]), np.asarray(alone.z), atol=1e-8)
