@@ -54,3 +54,27 @@ def native(request):
     assert jaxmpc.native.available() == (request.param == "native")
     yield request.param
     library._state = state
+
+
+# The modules whose xdist groups take longest (compiled closed loops, the notebook), first:
+# `--dist loadgroup` hands out groups in collection order, and a long group handed out last
+# keeps one worker busy after the other has finished.
+LONGEST_FIRST = (
+    "test_controllers.py",
+    "test_codegen.py",
+    "test_proven_tube.py",
+    "test_qp.py",
+    "test_native.py",
+    "test_validation.py",
+    "test_examples.py",
+    "test_tuning.py",
+    "test_qp_contract.py",
+    "test_mjx_closed_loop.py",
+    "test_faults.py",
+    "test_gradients.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

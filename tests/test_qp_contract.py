@@ -137,11 +137,18 @@ def check_answer(d, s, tol, ref=None):
     return status
 
 
+BATCH = 12
+"""Every batch is padded to this size (repeats of its first case): one compiled batched solve
+per method and dtype serves every test."""
+
+
 def run_all(method, cases, dtype=jnp.float64):
     """The solutions of ``cases`` one at a time (jit) and as one vmapped batch."""
     qps = [to_qp(d, dtype) for d in cases]
     single = [SOLVE[method](q) for q in qps]
-    batch = BATCHED[method](jax.tree.map(lambda *x: jnp.stack(x), *qps))
+    assert len(qps) <= BATCH
+    padded = qps + [qps[0]] * (BATCH - len(qps))
+    batch = BATCHED[method](jax.tree.map(lambda *x: jnp.stack(x), *padded))
     batched = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(len(cases))]
     return single, batched
 
