@@ -7,9 +7,9 @@ such calls at once (two independent solves of one iteration, or both branches of
 ``cond``) block every thread of a two-thread pool, and the program hangs (seen with gdb: both
 ``tf_XLAEigen`` threads in ``BlockingCounter::Wait`` under ``lapack_dpotrf_ffi`` /
 ``lapack_dtrsm_ffi``). Under ``vmap`` these functions therefore run the members one after the
-other on a CPU (``lax.map``: each one LAPACK call on one matrix, which never waits on the
-pool); elsewhere they are vmapped as usual. No derivatives: the methods run on data under
-``stop_gradient`` (the solution's derivative is built at the face).
+other where the default backend is the CPU (``lax.map``: each one LAPACK call on one matrix,
+which never waits on the pool); elsewhere they are vmapped as usual. No derivatives: the
+methods run on data under ``stop_gradient`` (the solution's derivative is built at the face).
 """
 
 from __future__ import annotations
@@ -38,8 +38,10 @@ def _sequential_on_cpu(fn):
 
             return lax.map(member, batched)
 
-        out = lax.platform_dependent(*args, cpu=one_by_one, default=jax.vmap(fn, in_axes))
-        return out, True
+        # Chosen at trace time (a `platform_dependent` would trace both forms).
+        if jax.default_backend() == "cpu":
+            return one_by_one(*args), True
+        return jax.vmap(fn, in_axes)(*args), True
 
     return wrapped
 
