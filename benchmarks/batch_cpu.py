@@ -48,6 +48,7 @@ def child(args) -> dict:
     from jaxmpc import native
     from jaxmpc.mpc import build_ocp
     from jaxmpc.ocp import condense
+    from jaxmpc.report import time_calls
     from jaxmpc.solvers import QPStatus, solve_qp
 
     problem = bi.make_problem(steps=30, bound_samples=2000)
@@ -66,15 +67,9 @@ def child(args) -> dict:
         solve = jax.jit(jax.vmap(lambda qp, method=method: solve_qp(qp, method=method)))
         states = bi.random_states(jax.random.key(1), batch, jnp.float64)
         qps = jax.block_until_ready(jax.jit(jax.vmap(qp_of))(states))
-        start = time.perf_counter()
-        sol = jax.block_until_ready(solve(qps))
-        first_s = time.perf_counter() - start
-        times = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(solve(qps))
-            times.append(time.perf_counter() - start)
-        median = float(np.median(times))
+        timed = time_calls(solve, [(qps,)], args.repeats)
+        sol, median = timed["out"], timed["median_s"]
+        first_s = timed["compile_s"] + timed["first_run_s"]
         status = np.asarray(sol.status)
         k = min(batch, args.daqp_max)
         host = {name: np.asarray(getattr(qps, name))[:k] for name in qps._fields}
@@ -148,6 +143,8 @@ def main(argv=None):
     sys.path[:0] = [HERE]
     from bench import machine_info
 
+    from jaxmpc.report import markdown_table
+
     meta = {"machine": machine_info(), "versions": versions, "argv": sys.argv[1:]}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "batch_cpu.json"), "w") as f:
@@ -159,18 +156,18 @@ def main(argv=None):
         + " ".join(sys.argv[1:])
         + "`.",
         "",
-        "| method | batch | cores | jaxmpc solves/s | per core | SOLVED | to IPM | DAQP solves/s "
-        "| per core / DAQP | max dz | first call s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['method']} | {r['batch']} | {r['cores']} | {r['jaxmpc_solves_per_s']:,.0f} | "
-            f"{r['jaxmpc_solves_per_s_per_core']:,.0f} | {r['solved_fraction']:.1%} | "
-            f"{r['ipm_fallbacks']} | {r['daqp_solves_per_s']:,.0f} | "
-            f"{r['per_core_ratio_to_daqp']:.2f}x | {r['max_dz_vs_daqp']:.1e} | "
-            f"{r['first_call_s']:.1f} |"
-        )
+    columns = [
+        ("method", "method"), ("batch", "batch"), ("cores", "cores"),
+        ("jaxmpc solves/s", lambda r: f"{r['jaxmpc_solves_per_s']:,.0f}"),
+        ("per core", lambda r: f"{r['jaxmpc_solves_per_s_per_core']:,.0f}"),
+        ("SOLVED", lambda r: f"{r['solved_fraction']:.1%}"), ("to IPM", "ipm_fallbacks"),
+        ("DAQP solves/s", lambda r: f"{r['daqp_solves_per_s']:,.0f}"),
+        ("per core / DAQP", lambda r: f"{r['per_core_ratio_to_daqp']:.2f}x"),
+        ("max dz", lambda r: f"{r['max_dz_vs_daqp']:.1e}"),
+        ("first call s", lambda r: f"{r['first_call_s']:.1f}"),
+    ]  # fmt: skip
+    lines.append(markdown_table(rows, columns))
     with open(os.path.join(args.out, "batch_cpu.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

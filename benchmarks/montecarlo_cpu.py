@@ -33,6 +33,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 from bench import machine_info  # noqa: E402
 
 from jaxmpc.experiments.montecarlo import constraint_monte_carlo  # noqa: E402
+from jaxmpc.report import markdown_table  # noqa: E402
 
 
 def main(argv=None):
@@ -71,17 +72,17 @@ def main(argv=None):
         f"Machine: {meta['machine'].get('processor', '?')}, {os.cpu_count()} cores; "
         f"`python benchmarks/montecarlo_cpu.py {' '.join(sys.argv[1:])}`.",
         "",
-        "| QP method under vmap | episodes x steps | first run s (compiles) | cached run s "
-        "| episodes/s | state violations | fallbacks | tube exceeded |",
-        "|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['method']} | {r['episodes']} x {r['steps']} | {r['first_run_s']:.1f} | "
-            f"{r['cached_run_s']:.1f} | {r['episodes_per_s']:.2f} | "
-            f"{r['episodes_with_state_violation']} | {r['episodes_with_fallback']} | "
-            f"{r['episodes_tube_exceeded']} |"
-        )
+    columns = [
+        ("QP method under vmap", "method"),
+        ("episodes x steps", lambda r: f"{r['episodes']} x {r['steps']}"),
+        ("first run s (compiles)", lambda r: f"{r['first_run_s']:.1f}"),
+        ("cached run s", lambda r: f"{r['cached_run_s']:.1f}"),
+        ("episodes/s", lambda r: f"{r['episodes_per_s']:.2f}"),
+        ("state violations", "episodes_with_state_violation"),
+        ("fallbacks", "episodes_with_fallback"), ("tube exceeded", "episodes_tube_exceeded"),
+    ]  # fmt: skip
+    lines.append(markdown_table(rows, columns))
     with open(os.path.join(args.out, "montecarlo_cpu.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

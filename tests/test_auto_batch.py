@@ -6,6 +6,7 @@ gets the answer and status it gets alone, and every SOLVED member passes the acc
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxmpc.solvers import QP, QPStatus, accept, solve_qp
 
@@ -13,26 +14,30 @@ B, N_VAR, M_ROW = 150, 4, 3
 INFEASIBLE = 140  # the last chunk of the fallback overlaps the one before it (64 a chunk)
 
 
-def mixed_batch(seed=0):
-    """`B` strictly convex QPs, `INFEASIBLE` of them (at random positions) with a row
+def mixed_batch(seed=0, size=B, infeasible=INFEASIBLE):
+    """`size` strictly convex QPs, `infeasible` of them (at random positions) with a row
     `sum(z) >= 10` that the box `|z| <= 1` cannot meet; the mask of those."""
     rng = np.random.default_rng(seed)
-    M = rng.normal(size=(B, N_VAR, N_VAR))
+    M = rng.normal(size=(size, N_VAR, N_VAR))
     H = np.einsum("bki,bkj->bij", M, M) + 0.5 * np.eye(N_VAR)
-    g = 3.0 * rng.normal(size=(B, N_VAR))
-    C = rng.normal(size=(B, M_ROW, N_VAR))
-    l, u = -np.ones((B, M_ROW)), np.ones((B, M_ROW))
-    bad = np.zeros(B, bool)
-    bad[rng.permutation(B)[:INFEASIBLE]] = True
+    g = 3.0 * rng.normal(size=(size, N_VAR))
+    C = rng.normal(size=(size, M_ROW, N_VAR))
+    l, u = -np.ones((size, M_ROW)), np.ones((size, M_ROW))
+    bad = np.zeros(size, bool)
+    bad[rng.permutation(size)[:infeasible]] = True
     C[bad, 0] = 1.0
     l[bad, 0], u[bad, 0] = 10.0, np.inf
-    box = np.ones((B, N_VAR))
+    box = np.ones((size, N_VAR))
     qps = QP(*(jnp.asarray(a) for a in (H, g, C, l, u, -box, box)))
     return qps, bad
 
 
-def test_batch_equals_loop_with_rejected_members(native):
-    qps, bad = mixed_batch()
+@pytest.mark.parametrize(
+    "size, infeasible",
+    [(B, INFEASIBLE), (5, 4)],  # chunks of 64; of 3 (half the batch)
+)
+def test_batch_equals_loop_with_rejected_members(native, size, infeasible):
+    qps, bad = mixed_batch(0, size, infeasible)
     sol = jax.jit(jax.vmap(solve_qp))(qps)
     one = jax.jit(solve_qp)
     status = np.asarray(sol.status)
@@ -41,7 +46,7 @@ def test_batch_equals_loop_with_rejected_members(native):
     if native == "native":  # the kernel answered the feasible ones, the IPM the rest
         iterations = np.asarray(sol.iterations)
         assert np.all(iterations[~bad] == 0) and np.all(iterations[bad] > 0)
-    for b in range(B):
+    for b in range(size):
         member = jax.tree.map(lambda a, b=b: a[b], qps)
         alone = one(member)
         assert int(alone.status) == status[b]

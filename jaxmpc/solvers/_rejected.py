@@ -19,7 +19,7 @@ from ._contract import MethodResult
 from .status import QPStatus
 
 CHUNK = 64
-"""Members per run of the second method (a batch smaller than this runs in one)."""
+"""Members per run of the second method (at most half the batch)."""
 
 
 def first_then_rejected(first, second, args: tuple, in_axes: tuple, chunk: int = CHUNK):
@@ -34,10 +34,14 @@ def redo_rejected(first: MethodResult, second, args: tuple, in_axes: tuple, chun
 
     ``args``: the arguments of ``second``, batched along axis 0 where the matching leaf of
     ``in_axes`` is 0 and shared where it is ``None`` (``jax.vmap``'s convention, one leaf per
-    array). ``chunk`` (static): members per vmapped call of ``second``.
+    array). ``chunk`` (static): members per vmapped call of ``second`` (at most half the
+    batch).
     """
     batch = first.status.shape[0]
-    chunk = max(1, min(chunk, batch))
+    # At most half the batch a chunk: a loop that can take only one trip (chunk = batch) ran
+    # its body every call, rejected members or not (measured: 63 accepted QPs cost as long as
+    # the interior point method for all of them; with two possible trips, the kernel's time).
+    chunk = max(1, min(chunk, (batch + 1) // 2))
     rejected = first.status != QPStatus.SOLVED
     count = jnp.sum(rejected.astype(jnp.int32))
     order = jnp.argsort(~rejected, stable=True)  # the rejected members first
