@@ -388,13 +388,12 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        everyone = lambda qp, start: jax.vmap(ipm, in_axes=in_axes)(qp, start)  # noqa: E731
         # Chosen at trace time (as `select_method` describes it): a `platform_dependent` here
         # would trace the interior point method twice.
         if _native_qp.usable(qp) and small and jax.default_backend() == "cpu":
             out = _rejected.first_then_rejected(kernel, ipm, (qp, start), in_axes)
-        else:
-            out = everyone(qp, start)
+        else:  # the interior point method for every member
+            out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, start)
