@@ -35,7 +35,9 @@ markdown_extensions:
   - pymdownx.highlight
   - pymdownx.superfences
   - pymdownx.snippets:
-      base_path: ["."]
+      # Snippet paths are relative to this file's folder (the repository root), whatever the
+      # working directory of `mkdocs build -f path/mkdocs.yml`.
+      base_path: [!relative $config_dir]
       check_paths: true
 
 plugins:

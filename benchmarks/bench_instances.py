@@ -28,12 +28,12 @@ from jaxmpc.mpc import (
     linearize_guess,
     shift_guess,
     solve_linear_ocp,
-    solve_nonlinear_ocp,
     terminal_weight,
 )
 from jaxmpc.ocp import Prediction, condense
 from jaxmpc.plants.analytic import analytic_arm_plant
 from jaxmpc.simulate import sample_disturbance
+from jaxmpc.sqp import solve_nonlinear_ocp
 
 QP_KEYS = ("H", "g", "C", "l", "u", "lb", "ub")
 

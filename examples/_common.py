@@ -3,21 +3,25 @@
 `compare(problem, plant, x0, steps, delay, eta_1)` simulates the ideal, time-triggered
 (delay `delay`) and smooth (delay `delay`) MPC from `x0` for `steps` samples, with a
 disturbance drawn uniformly on the sphere of radius `eta_1` (seed 0), and returns one row of
-`experiments.metrics.plant_metrics` per controller plus the largest disturbance the tube covers
-(`disturbance.largest_disturbance`). Each controller's closed loop is compiled once (`loops`)
-and reused for other disturbance levels (only `params` change). `print_rows` prints one JSON
-line per controller, which the tests read back.
+`jaxmpc.summary` per controller (the metrics of `experiments.metrics.plant_metrics`, the cost
+relative to the ideal MPC's, the named statuses) plus the largest disturbance the tube covers
+(`disturbance.largest_disturbance`); with `plot=path` it also writes `jaxmpc.plot_run`'s
+figure of the three runs. Each controller's closed loop is compiled once (`loops`) and reused
+for other disturbance levels (only `params` change). `print_rows` prints one JSON line per
+controller, which the tests read back, and `print_table` the Markdown table.
 """
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
 from jaxmpc.control import ideal_mpc, smooth_mpc, time_triggered_mpc
 from jaxmpc.disturbance import largest_disturbance
-from jaxmpc.experiments.metrics import plant_metrics
+from jaxmpc.experiments.report_run import COLUMNS, plot_run, summary
 from jaxmpc.problem import with_disturbance
+from jaxmpc.report import markdown_table
 from jaxmpc.simulate import sample_disturbance, simulate
 
 CONTROLLERS = ("ideal", "time-triggered", "smooth")
@@ -38,33 +42,53 @@ def loops(problem, plant, x0, delay: int) -> dict:
     }
 
 
-def compare(problem, plant, x0, steps, delay, eta_1, rows=None, compiled=None, seed=0, bound=None):
+def compare(
+    problem,
+    plant,
+    x0,
+    steps,
+    delay,
+    eta_1,
+    rows=None,
+    compiled=None,
+    seed=0,
+    bound=None,
+    plot=None,
+    **plot_options,
+):
     """`(rows_by_controller, bound)`; see the module docstring. `rows`: the state rows of the
     tracking error; `compiled`: the result of `loops` (built here if `None`); `bound`: the
-    `largest_disturbance` (computed here if `None`; it does not depend on `eta_1`)."""
+    `largest_disturbance` (computed here if `None`; it does not depend on `eta_1`); `plot`: a
+    path for `plot_run`'s figure (`plot_options`: its `state_names`, `input_names`)."""
     problem = with_disturbance(problem, eta_1)
     compiled = loops(problem, plant, x0, delay) if compiled is None else compiled
     dtype = problem.params.Q.dtype
     ws = sample_disturbance(jax.random.key(seed), "sphere", eta_1, steps, plant.nx, dtype)
-    results = {}
-    for name in CONTROLLERS:
-        traj = compiled[name](problem.params, ws)
-        metrics = plant_metrics(traj, problem.params, problem.spec.delta, rows)
-        results[name] = {"steps": steps, **metrics}
+    runs = {name: compiled[name](problem.params, ws) for name in CONTROLLERS}
+    results = {row["controller"]: row for row in summary(runs, problem, rows).rows}
+    if plot is not None:
+        plot_run(runs, problem, path=plot, **plot_options)
     bound = largest_disturbance(problem, delay) if bound is None else bound
     return results, bound
 
 
+def plot_path(folder, example: str, level: int):
+    """`folder/<example>_<level>.png` (the folder made), or `None` without a folder."""
+    if folder is None:
+        return None
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    return Path(folder) / f"{example}_{level}.png"
+
+
+def print_table(results) -> None:
+    """The Markdown table of `compare`'s rows (`jaxmpc.summary`'s columns)."""
+    print(markdown_table(list(results.values()), COLUMNS))
+
+
 def print_rows(title, eta_1, results, bound) -> None:
     """One JSON line per controller and one for the bound."""
-    ideal = results["ideal"]["accumulated_cost"]
-    for name, row in results.items():
-        ratio = row["accumulated_cost"] / ideal if ideal > 0 else float("nan")
-        print(
-            json.dumps(
-                {"example": title, "eta_1": eta_1, "controller": name, "cost_ratio": ratio, **row}
-            )
-        )
+    for row in results.values():
+        print(json.dumps({"example": title, "eta_1": eta_1, **row}))
     print(
         json.dumps(
             {

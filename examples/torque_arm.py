@@ -1,6 +1,7 @@
 """A torque-driven planar 2-link arm in a gravity field, through the three controllers.
 
     python examples/torque_arm.py                 # horizon 20, 80 samples of 0.05 s
+    python examples/torque_arm.py --plot figures  # also jaxmpc.plot_run's figure per level
     python examples/torque_arm.py --quick         # horizon 8, 30 samples (the tests' size)
 
 State `x = (q1, q2, dq1, dq2)` (relative joint angles, rad, and their rates, rad/s), input
@@ -31,7 +32,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import compare, loops, print_rows  # noqa: E402
+from _common import compare, loops, plot_path, print_rows, print_table  # noqa: E402
 
 from jaxmpc.disturbance import largest_disturbance  # noqa: E402
 from jaxmpc.dynamics import rk4  # noqa: E402
@@ -98,6 +99,7 @@ def plant() -> Plant:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--plot", metavar="DIR", help="write jaxmpc.plot_run's figures there")
     args = parser.parse_args(argv)
     horizon, steps, samples = (8, 30, 2_000) if args.quick else (20, 80, 20_000)
     problem = make_problem(horizon, samples)
@@ -105,11 +107,22 @@ def main(argv=None):
     bound = largest_disturbance(problem, DELAY)
     compiled = loops(problem, plant(), X0, DELAY)
     print(json.dumps({"eta_w_max": bound.eta_w_max, "eta_1_max": bound.eta_1_max}))
-    for eta_1 in (0.3 * bound.eta_1_max, 3.0 * bound.eta_w_max):
+    for level, eta_1 in enumerate((0.3 * bound.eta_1_max, 3.0 * bound.eta_w_max)):
         results, bound_at = compare(
-            problem, plant(), X0, steps, DELAY, eta_1, compiled=compiled, bound=bound
+            problem,
+            plant(),
+            X0,
+            steps,
+            DELAY,
+            eta_1,
+            compiled=compiled,
+            bound=bound,
+            plot=plot_path(args.plot, "torque_arm", level),
+            state_names=["q1", "q2", "dq1", "dq2"],
+            input_names=["tau1", "tau2"],
         )
         print_rows("torque_arm", eta_1, results, bound_at)
+        print_table(results)
     return problem, compiled
 
 

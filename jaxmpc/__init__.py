@@ -8,6 +8,7 @@ Quick start (the paper's arm, its reaching task, the smooth MPC, one closed loop
     controller = jaxmpc.smooth_mpc(setup.spec, delay=3, tube="robust")
     plant = jaxmpc.analytic_arm_plant(setup.spec.delta)
     traj = jaxmpc.simulate(controller, plant, task.x0, jax.numpy.zeros((300, 5)), setup.params)
+    print(jaxmpc.summary({"smooth": traj}, setup).table)  # jaxmpc.plot_run: the figure
 
 One MPC tick flows one way, and this face lists the stages in that order: dynamics ->
 linearize -> bounds -> tube -> ocp (condense, QP) -> mpc -> controllers -> simulate. The
@@ -72,7 +73,7 @@ from .spec import MPCSpec as MPCSpec
 from .mpc import OCPSolution as OCPSolution
 from .mpc import OCPStatus as OCPStatus
 from .mpc import solve_linear_ocp as solve_linear_ocp
-from .mpc import solve_nonlinear_ocp as solve_nonlinear_ocp
+from .sqp import solve_nonlinear_ocp as solve_nonlinear_ocp
 from .terminal import TERMINALS as TERMINALS
 from .terminal import choose_terminal as choose_terminal
 
@@ -102,6 +103,10 @@ from .arm import arm_setup as arm_setup
 from .arm import reaching_task as reaching_task
 from .arm import tracking_task as tracking_task
 from .plants.analytic import analytic_arm_plant as analytic_arm_plant
+
+# a table and a figure of closed loops on any plant (the edge)
+from .experiments.report_run import plot_run as plot_run
+from .experiments.report_run import summary as summary
 
 try:
     __version__ = version("jaxmpc")
@@ -180,4 +185,7 @@ __all__ = [
     "reaching_task",
     "tracking_task",
     "analytic_arm_plant",
+    # reports
+    "plot_run",
+    "summary",
 ]

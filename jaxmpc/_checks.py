@@ -109,8 +109,11 @@ def callable_(name: str, value) -> None:
         raise TypeError(f"{name}: expected a callable, got {type(value).__name__}")
 
 
-def ordered(lower_name: str, lower, upper_name: str, upper, allow_inf: bool = True) -> None:
-    """`lower <= upper` elementwise where concrete; NaN is rejected."""
+def ordered(
+    lower_name: str, lower, upper_name: str, upper, allow_inf: bool = True, what: str = "bounds"
+) -> None:
+    """`lower <= upper` elementwise where concrete; NaN is rejected. `what` names the pair in
+    the message (e.g. `"input bounds"`)."""
     finite(lower_name, lower, allow_inf=allow_inf)
     finite(upper_name, upper, allow_inf=allow_inf)
     if not is_concrete(lower, upper):
@@ -119,9 +122,11 @@ def ordered(lower_name: str, lower, upper_name: str, upper, allow_inf: bool = Tr
     bad = lo > hi
     if np.any(bad):
         i = tuple(int(j) for j in np.argwhere(bad)[0])
+        at = ", ".join(str(j) for j in i)
         raise ValueError(
-            f"{lower_name} <= {upper_name} expected elementwise; violated at index {i}: "
-            f"{lo[i]!r} > {hi[i]!r}"
+            f"{lower_name} <= {upper_name} expected elementwise: crossed {what} at index {i} "
+            f"({lower_name}[{at}] = {float(lo[i])!r} > {upper_name}[{at}] = {float(hi[i])!r}, "
+            f"{int(np.sum(bad))} of {bad.size} entries crossed)"
         )
 
 
@@ -143,9 +148,12 @@ def semidefinite(name: str, M, definite: bool = False) -> None:
         raise ValueError(f"{name}: expected a {kind} matrix, smallest eigenvalue is {low:.4g}")
 
 
-def inside(name: str, x, lower, upper, rows=None, bound_names=("x_lower", "x_upper")) -> None:
+def inside(
+    name: str, x, lower, upper, rows=None, bound_names=("x_lower", "x_upper"), what="a state"
+) -> None:
     """A concrete `x` inside `[lower, upper]` on `rows` (default all), with a tolerance of
-    `1e-9 (1 + |bound|)`; the message names `x`, the coordinate and the bound."""
+    `1e-9 (1 + |bound|)`; the message names `x`, the coordinate and the bound, and calls `x`
+    `what` (`"a state"`, `"an input"`)."""
     if not is_concrete(x, lower, upper):
         return
     x, lo, hi = (np.asarray(v, dtype=np.float64) for v in (x, lower, upper))
@@ -153,13 +161,13 @@ def inside(name: str, x, lower, upper, rows=None, bound_names=("x_lower", "x_upp
     for i in rows:
         if x[i] < lo[i] - 1e-9 * (1 + abs(lo[i])):
             raise ValueError(
-                f"{name}[{i}] = {x[i]!r} is below its bound {bound_names[0]}[{i}] = {lo[i]!r}: "
-                f"expected a state inside the constraints"
+                f"{name}[{i}] = {float(x[i])!r} is below its bound {bound_names[0]}[{i}] = "
+                f"{float(lo[i])!r}: expected {what} inside the constraints"
             )
         if x[i] > hi[i] + 1e-9 * (1 + abs(hi[i])):
             raise ValueError(
-                f"{name}[{i}] = {x[i]!r} is above its bound {bound_names[1]}[{i}] = {hi[i]!r}: "
-                f"expected a state inside the constraints"
+                f"{name}[{i}] = {float(x[i])!r} is above its bound {bound_names[1]}[{i}] = "
+                f"{float(hi[i])!r}: expected {what} inside the constraints"
             )
 
 

@@ -107,13 +107,49 @@ def hessian_block_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: An
     return jnp.stack([jnp.sqrt(jnp.sum(spectral_norm(b) ** 2)) for b in blocks])
 
 
-def _sampled_max(pointwise, params, box, key, samples, margin) -> EstimatedBound:
+def _sampled_max(pointwise, params, box, key, samples, margin, what) -> EstimatedBound:
     """Evaluate `pointwise(x, u, params)` on the box's sample points (jitted, vmapped) and
-    return its largest value (per output entry) times `1 + margin`."""
+    return its largest value (per output entry) times `1 + margin`; a NaN value (`what`, the
+    quantity, names it) is a `ValueError`, not a bound from the other points."""
     xs, us = _evaluation_points(key, box, samples)
     values = jax.jit(jax.vmap(pointwise, (0, 0, None)))(xs, us, params)
+    if checks.is_concrete(values):
+        nan = np.any(np.isnan(np.asarray(values).reshape(xs.shape[0], -1)), axis=1)
+        _raise_at(what, "NaN", nan, xs, us, "the model is not twice differentiable there")
     top = jnp.max(values, axis=0)
     return EstimatedBound((1.0 + margin) * top, top, margin, int(xs.shape[0]))
+
+
+def _raise_at(what: str, kind: str, bad: np.ndarray, xs, us, hint: str) -> None:
+    """A `ValueError` where `bad: (S,)` marks any of the `S` evaluation points `xs: (S, nx)`,
+    `us: (S, nu)`: the count, the fraction and the first point."""
+    if not np.any(bad):
+        return
+    i, count, total = int(np.argmax(bad)), int(np.sum(bad)), bad.size
+    raise ValueError(
+        f"{what} is {kind} at {count} of {total} sample points of the box "
+        f"({100.0 * count / total:.3g}%), e.g. x={np.round(np.asarray(xs[i]), 6).tolist()}, "
+        f"u={np.round(np.asarray(us[i]), 6).tolist()} ({hint}): bounds estimated from the "
+        "finite points only would be wrong (too small). Expected a model that is finite and "
+        "twice differentiable on the whole box: fix it there, or pass a box (jaxmpc.Box, "
+        "the default is the constraint bounds) where it is"
+    )
+
+
+def check_finite_on_box(name: str, F: DiscreteModel, params: Any, box: Box, key, samples: int):
+    """Raise a `ValueError` naming `name` if `F(x, u, params)` is not finite (NaN or inf in
+    any entry) at any of the points the sampled bounds use (`samples` uniform points of `box`
+    with this `key`, its vertices up to 12 coordinates and its centre); the message gives the
+    fraction of such points and the first. The rule is strict, any one point, because the
+    estimates of the remaining points are not bounds: a model that is NaN outside a region
+    looks flatter than it is there. Under a trace it checks nothing."""
+    box = check_box(box)
+    _check_sampling(samples, 0.0, F, key)
+    xs, us = _evaluation_points(key, box, samples)
+    values = jax.jit(jax.vmap(F, (0, 0, None)))(xs, us, params)
+    if checks.is_concrete(values):
+        bad = ~np.all(np.isfinite(np.asarray(values).reshape(xs.shape[0], -1)), axis=1)
+        _raise_at(f"{name}(x, u, p)", "not finite", bad, xs, us, "NaN or inf in the next state")
 
 
 def hessian_block_bounds(
@@ -129,7 +165,13 @@ def hessian_block_bounds(
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
     return _sampled_max(
-        lambda x, u, p: hessian_block_norms(F, x, u, p), params, box, key, samples, margin
+        lambda x, u, p: hessian_block_norms(F, x, u, p),
+        params,
+        box,
+        key,
+        samples,
+        margin,
+        "the Hessian block norms of the model",
     )
 
 
@@ -164,7 +206,15 @@ def hessian_bound(
     """Estimate `eta_H` over `box` from `samples` random points plus vertices and centre."""
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
-    return _sampled_max(lambda x, u, p: hessian_norm(F, x, u, p), params, box, key, samples, margin)
+    return _sampled_max(
+        lambda x, u, p: hessian_norm(F, x, u, p),
+        params,
+        box,
+        key,
+        samples,
+        margin,
+        "the Hessian norm of the model",
+    )
 
 
 def lipschitz_constants(
@@ -179,7 +229,13 @@ def lipschitz_constants(
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
     both = _sampled_max(
-        lambda x, u, p: jnp.stack(jacobian_norms(F, x, u, p)), params, box, key, samples, margin
+        lambda x, u, p: jnp.stack(jacobian_norms(F, x, u, p)),
+        params,
+        box,
+        key,
+        samples,
+        margin,
+        "the Jacobian norms of the model",
     )
     return tuple(
         EstimatedBound(both.value[i], both.sampled_max[i], margin, both.samples) for i in (0, 1)
@@ -206,6 +262,7 @@ def mismatch_bound(
         key,
         samples,
         margin,
+        "||F_true - F_model||",
     )
 
 

@@ -24,10 +24,11 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import linearize_trajectory
-from .mpc import cold_guess, linearize_guess, shift_guess, solve_nonlinear_ocp
+from .mpc import cold_guess, linearize_guess, shift_guess
 from .ocp import Prediction
 from .problem import Problem, _value
 from .spec import check_delay
+from .sqp import solve_nonlinear_ocp
 from .tube import closed_loop_curvature, robust_tube
 
 

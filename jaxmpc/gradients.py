@@ -18,8 +18,8 @@ derivative and the linearization `A, B, c` from nested forward-mode AD. Hence `j
 
 At a strictly complementary solution this is the exact derivative. Where a bound is weakly
 active (zero multiplier) the solution is only directionally differentiable; the QP counts such
-rows as inactive. `solve_nonlinear_ocp` (SQP in a `lax.while_loop`) has forward-mode
-derivatives only (`jax.jvp`, `jax.jacfwd`): the tangent of the converged iterate.
+rows as inactive. `sqp.solve_nonlinear_ocp` (OCP 1) carries the implicit derivative of its
+converged plan (a `custom_jvp` at the KKT point: all modes, `jaxmpc.sqp`).
 """
 
 from typing import Any, NamedTuple

@@ -1,10 +1,10 @@
-"""Solving the OCPs of one MPC tick: the linear OCP 2 and the nonlinear OCP 1 (by SQP).
+"""Solving the linear OCP 2 of one MPC tick, and the pieces OCP 1's SQP (`jaxmpc.sqp`) shares.
 
 Both start from a guess `(xs: (N + 1, nx), us: (N, nu))`, linearize the nominal model along it
-(one affine model per stage), condense and solve the QP. OCP 2 is one such solve (the paper's
-linear OCP, here with stage-wise linearization of the warm start: a real-time iteration).
-OCP 1 repeats it from the new plan until the inputs stop changing (Gauss-Newton SQP with full
-steps; a fixed point satisfies the first-order conditions of OCP 1).
+(one affine model per stage), condense and solve the QP (`condensed_qp`, `solve_condensed_qp`).
+OCP 2 is one such solve (the paper's linear OCP, here with stage-wise linearization of the warm
+start: a real-time iteration). OCP 1 repeats it, with Newton steps and a line search, until
+the inputs stop changing (`sqp.solve_nonlinear_ocp`).
 
 Warm starts: the QP variables are the stacked inputs `z = vec(u_0..u_{N-1})`, so the previous
 period's QP solution advanced by the period (`ocp.shift_solution`: primal, multipliers and with
@@ -32,7 +32,6 @@ from .ocp import (
     harden_solution,
     soften,
     soften_solution,
-    zero_solution,
 )
 from .solvers.lqr import RiccatiSolution
 from .solvers.qp import ActiveSetOptions, QPSolution, solve_qp
@@ -190,11 +189,25 @@ def solve_linear_ocp(
 
 
 def _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, model, terminal):
+    ocp, qp, terminal = condensed_qp(spec, params, x0, guess, t, x_tight, u_tight, model, terminal)
+    sol = solve_condensed_qp(spec, qp, warm_start)
+    return finish_solution(spec, params, ocp, x0, sol, terminal, sol.z.reshape(spec.horizon, -1))
+
+
+def condensed_qp(spec, params, x0, guess, t, x_tight, u_tight, model=None, terminal=None):
+    """`build_ocp` and its condensed QP (`ocp.condense` on `spec.state_rows`): returns
+    `(LQOCP, QP, RiccatiSolution)`."""
     ocp, terminal = build_ocp(spec, params, x0, guess, t, x_tight, u_tight, model, terminal)
-    qp = condense(ocp, spec.state_rows)
+    return ocp, condense(ocp, spec.state_rows), terminal
+
+
+def solve_condensed_qp(spec: MPCSpec, qp, warm_start: QPSolution | None) -> QPSolution:
+    """`solve_qp` of an OCP's condensed `qp` with the spec's method, iterations and tolerance;
+    with `spec.soft_state_weight` its state rows are softened first (`ocp.soften`) and the
+    solution is returned in the hard QP's shapes."""
     soft, options = spec.soft_state_weight is not None, None
+    n = qp.g.shape[0]
     if soft:  # the state rows as an exact L1 penalty; the solution in the hard QP's shapes
-        n = qp.g.shape[0]
         qp = soften(qp, spec.soft_state_weight)
         warm_start = None if warm_start is None else soften_solution(warm_start)
         if spec.qp_method == "auto":  # the slacks double n: keep the CPU kernel in the rule
@@ -207,83 +220,18 @@ def _solve_linear(spec, params, x0, guess, t, x_tight, u_tight, warm_start, mode
         method=spec.qp_method,
         options=options,
     )
-    if soft:
-        sol = harden_solution(sol, n)
-    us = sol.z.reshape(spec.horizon, spec.nu)
+    return harden_solution(sol, n) if soft else sol
+
+
+def finish_solution(spec, params, ocp, x0, sol: QPSolution, terminal, us) -> OCPSolution:
+    """The `OCPSolution` of the inputs `us: (N, nu)` rolled out through the nonlinear model,
+    with the QP solution `sol`, one iteration and status `TERMINAL_FAILED` where the terminal
+    weight failed, else the QP's."""
     plan = Prediction(rollout(spec.model, x0, us, params.model), us)
     status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, sol.status).astype(
         jnp.int32
     )
     return OCPSolution(plan, sol, terminal, status, jnp.int32(1), cost(ocp, plan))
-
-
-def solve_nonlinear_ocp(
-    spec: MPCSpec,
-    params: MPCParams,
-    x0,
-    guess: Prediction,
-    t,
-    x_tight=None,
-    u_tight=None,
-    warm_start: QPSolution | None = None,
-    model: AffineModel | None = None,
-    terminal: RiccatiSolution | None = None,
-) -> OCPSolution:
-    """OCP 1 by SQP: repeat `solve_linear_ocp` along the last plan until `max |du| <= tol`
-    (at most `spec.sqp_iterations` QPs; the QP is traced once, inside the loop).
-
-    The terminal weight is solved once, before the loop (it depends on `t` only). Each QP is
-    warm-started from the previous iteration's QP solution; the first from `warm_start` (e.g.
-    the previous sample's, advanced by `ocp.shift_solution`), or, without one, from the
-    guess's inputs with zero multipliers (`ocp.zero_solution`). `model`: the linearization
-    along `guess` when the caller has it (used by the first iteration); `terminal`: the
-    terminal weight `terminal_weight(spec, params, t)` when the caller has it."""
-    check_ocp_call(spec, params, x0, guess, t, x_tight, u_tight)
-    check_precomputed(spec, model, terminal)
-    N = spec.horizon
-    dtype = guess.xs.dtype
-    x_tight = jnp.zeros((N, spec.nx), dtype) if x_tight is None else x_tight
-    u_tight = jnp.zeros((N, spec.nu), dtype) if u_tight is None else u_tight
-    if terminal is None:
-        terminal = terminal_weight(spec, params, t)
-
-    def linear(plan, warm, given=None):
-        return _solve_linear(spec, params, x0, plan, t, x_tight, u_tight, warm, given, terminal)
-
-    if warm_start is None:
-        rows = len(spec.state_rows)
-        warm_start = zero_solution(N, spec.nu, rows, dtype)._replace(z=guess.us.reshape(-1))
-    template = jax.eval_shape(linear, guess, warm_start)
-    start = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template)
-    start = start._replace(plan=guess, qp=_like(warm_start, template.qp))
-
-    def cond(carry):
-        k, sol, step = carry
-        running = (k < spec.sqp_iterations) & (step > spec.sqp_tol) & (sol.status == 0)
-        return (k == 0) | running
-
-    def body(carry):
-        k, sol, _ = carry
-        given = None
-        if model is not None:  # the first iteration's linearization is the caller's
-            relinearize = lambda: linearize_guess(spec, params, sol.plan)  # noqa: E731
-            given = jax.lax.cond(k == 0, lambda: model, relinearize)
-        new = linear(sol.plan, sol.qp, given)
-        step = jnp.max(jnp.abs(new.plan.us - sol.plan.us))
-        return k + 1, new._replace(iterations=k + 1), step
-
-    inf = jnp.asarray(jnp.inf, dtype)
-    k, sol, step = jax.lax.while_loop(cond, body, (jnp.int32(0), start, inf))
-    status = jnp.where(
-        (sol.status == 0) & (step > spec.sqp_tol), OCPStatus.SQP_NOT_CONVERGED, sol.status
-    ).astype(jnp.int32)
-    return sol._replace(status=status, iterations=k)
-
-
-def _like(tree, template):
-    """`tree` cast leaf by leaf to the dtypes of `template` (a pytree of arrays or
-    `ShapeDtypeStruct`s of the same structure): no dtype or weak-type drift in loop carries."""
-    return jax.tree.map(lambda a, s: jnp.asarray(a).astype(s.dtype), tree, template)
 
 
 def is_usable(status) -> jax.Array:

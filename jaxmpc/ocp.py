@@ -355,5 +355,5 @@ def check_lqocp(ocp, state_rows=None) -> None:
         checks.semidefinite("ocp.P", ocp.P)
     if np.ndim(ocp.R) == 2:
         checks.semidefinite("ocp.R", ocp.R, definite=True)
-    checks.ordered("ocp.x_lower", ocp.x_lower, "ocp.x_upper", ocp.x_upper)
-    checks.ordered("ocp.u_lower", ocp.u_lower, "ocp.u_upper", ocp.u_upper)
+    checks.ordered("ocp.x_lower", ocp.x_lower, "ocp.x_upper", ocp.x_upper, what="state bounds")
+    checks.ordered("ocp.u_lower", ocp.u_lower, "ocp.u_upper", ocp.u_upper, what="input bounds")

@@ -14,6 +14,9 @@ per-sample disturbance. Each plant's docstring says how it applies `w`.
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
+
 from . import _checks as checks
 
 
@@ -42,8 +45,9 @@ def additive_plant(step: Callable[..., Any], nx: int, nu: int, params: Any = ())
         [0.1, 1.1]
     """
     checks.callable_("step", step)
-    checks.integer("nx", nx)
-    checks.integer("nu", nu)
+    checks.integer("nx", nx, 1)
+    checks.integer("nu", nu, 1)
+    _check_step_shape(step, nx, nu, params)
 
     def init(x0, p):
         return x0
@@ -55,3 +59,27 @@ def additive_plant(step: Callable[..., Any], nx: int, nu: int, params: Any = ())
         return x
 
     return Plant(init, disturbed, measure, params, nx, nu)
+
+
+def _check_step_shape(step, nx: int, nu: int, params) -> None:
+    """`step(x: (nx,), u: (nu,), params)` evaluates (abstractly, `jax.eval_shape`) to `(nx,)`:
+    a `nx` or `nu` that is not the model's is named here, not as a shape error of `x0` or
+    of the disturbance later."""
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
+    x, u = jax.ShapeDtypeStruct((nx,), dtype), jax.ShapeDtypeStruct((nu,), dtype)
+    try:
+        out = jax.eval_shape(step, x, u, params)
+    except Exception as err:  # the model failed on inputs of the declared sizes
+        raise ValueError(
+            f"step(x, u, p) failed for x: ({nx},), u: ({nu},) (nx={nx}, nu={nu} as passed to "
+            f"additive_plant): {type(err).__name__}: {err}; expected nx, nu to be the model's "
+            "state and input sizes"
+        ) from err
+    shape = getattr(out, "shape", None)
+    if shape != (nx,):
+        hint = f" (pass nx={shape[0]}?)" if isinstance(shape, tuple) and len(shape) == 1 else ""
+        raise ValueError(
+            f"step(x, u, p) returned shape {shape} for x: ({nx},), u: ({nu},); expected "
+            f"({nx},): nx={nx} passed to additive_plant must be the size of the model's "
+            f"output (the next state){hint}"
+        )

@@ -43,6 +43,7 @@ from . import _checks as checks
 from .bounds import (
     Box,
     EstimatedBound,
+    check_finite_on_box,
     hessian_block_bounds,
     hessian_bound,
     mismatch_bound,
@@ -125,8 +126,7 @@ def setup(
     nx, nu = bounds[0].shape[0], bounds[2].shape[0]
     check_problem(bounds, Q, R, horizon, delta, eta_1, bound_samples, seed, nx, nu)
     x_ref = _reference("x_ref", x_ref, nx)
-    u_safe = np.zeros(nu) if u_safe is None else _vector("u_safe", u_safe, nu)
-    checks.inside("u_safe", u_safe, bounds[2], bounds[3], bound_names=("u_lower", "u_upper"))
+    u_safe = _safe_input(u_safe, bounds, nu)
     u_ref = _reference("u_ref", u_safe if u_ref is None else u_ref, nu)
     model_params = () if model_params is None else model_params
     check_model("model", model, nx, nu, model_params, dtype)
@@ -228,8 +228,15 @@ def _is_float(a) -> bool:
 
 
 def _estimate(model, plant_model, mp, box, mismatch, eta_H, curvature, samples, seed):
-    """`(mismatch, eta_H, curvature)`: the given values, or sampled estimates over `box`."""
+    """`(mismatch, eta_H, curvature)`: the given values, or sampled estimates over `box`.
+    A model a bound is sampled from must first be finite at every sample point
+    (`bounds.check_finite_on_box`: any non-finite point is a `ValueError`)."""
     key = jax.random.key(seed)
+    sampled_mismatch = mismatch is None and plant_model is not None
+    if eta_H is None or curvature is None or sampled_mismatch:
+        check_finite_on_box("model", model, mp, box, key, samples)
+    if sampled_mismatch:
+        check_finite_on_box("plant_model", plant_model, mp, box, key, samples)
     if eta_H is None:
         eta_H = hessian_bound(model, mp, box, key, samples)
     if curvature is None:
@@ -270,6 +277,15 @@ def _vector(name, value, n=None):
     if n is not None and value.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {value.shape}")
     return value
+
+
+def _safe_input(u_safe, bounds, nu: int) -> np.ndarray:
+    """`u_safe: (nu,)` (default zero) inside the input bounds `bounds[2:]`."""
+    u_safe = np.zeros(nu) if u_safe is None else _vector("u_safe", u_safe, nu)
+    checks.inside(
+        "u_safe", u_safe, bounds[2], bounds[3], bound_names=("u_lower", "u_upper"), what="an input"
+    )
+    return u_safe
 
 
 def _reference(name, value, n):
@@ -341,8 +357,8 @@ def check_problem(bounds, Q, R, horizon, delta, eta_1, samples, seed, nx, nu) ->
         if n < 1:
             what = "state (nx" if name[0] == "x" else "input (nu"
             raise ValueError(f"{name}: expected at least one {what} = len({name}) >= 1), got {n}")
-    checks.ordered("x_lower", bounds[0], "x_upper", bounds[1])
-    checks.ordered("u_lower", bounds[2], "u_upper", bounds[3], allow_inf=False)
+    checks.ordered("x_lower", bounds[0], "x_upper", bounds[1], what="state bounds")
+    checks.ordered("u_lower", bounds[2], "u_upper", bounds[3], allow_inf=False, what="input bounds")
     for name, value in (("x_upper", bounds[1]), ("u_upper", bounds[3])):
         lower = bounds[0] if name[0] == "x" else bounds[2]
         if value.shape != lower.shape:

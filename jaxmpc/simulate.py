@@ -142,11 +142,16 @@ def simulate(
     plant_params = plant.params if plant_params is None else plant_params
     x0 = checks.as_array("x0", x0)
     if x0.shape != (plant.nx,):
-        raise ValueError(f"x0 must have shape ({plant.nx},), got {x0.shape}")
+        raise ValueError(
+            f"x0: expected shape ({plant.nx},) (plant.nx, the plant's state size), got {x0.shape}"
+        )
     checks.finite("x0", x0)
     disturbances = checks.as_array("disturbances", disturbances)
     if disturbances.ndim != 2 or disturbances.shape[1] != plant.nx:
-        raise ValueError(f"disturbances must have shape (T, {plant.nx}), got {disturbances.shape}")
+        raise ValueError(
+            f"disturbances: expected shape (T, {plant.nx}) (plant.nx = {plant.nx}), got "
+            f"{disturbances.shape}"
+        )
     checks.finite("disturbances", disturbances)
     x0, disturbances = jnp.asarray(x0), jnp.asarray(disturbances)
     if faults is not None:

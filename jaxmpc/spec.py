@@ -14,6 +14,9 @@ from . import _checks as checks
 from .dynamics import DiscreteModel
 from .solvers.lqr import RiccatiSolution
 
+SQP_HESSIANS = ("exact", "gauss_newton")
+"""The QP Hessians of OCP 1's SQP (`MPCSpec.sqp_hessian`, `jaxmpc.sqp`)."""
+
 
 class MPCSpec(NamedTuple):
     """Static description (functions, sizes, iteration counts).
@@ -42,7 +45,12 @@ class MPCSpec(NamedTuple):
     over 2 on their squares) added to the cost (`ocp.soften`): the OCP is then never
     infeasible in its state rows, and equals the hard one wherever that is feasible and the
     weight exceeds its state-row multipliers. The soft baselines of the demo use
-    `SOFT_STATE_WEIGHT` (`experiments.paper`)."""
+    `SOFT_STATE_WEIGHT` (`experiments.paper`).
+
+    OCP 1's SQP (`jaxmpc.sqp`): `sqp_hessian` "exact" (default: the Hessian of the Lagrangian,
+    convexified on the inputs at a bound; Newton steps) or "gauss_newton" (the condensed
+    Hessian); `sqp_line_search` the most halvings of its merit line search (0: full steps);
+    at most `sqp_iterations` QPs, converged when the full step `max |du| <= sqp_tol`."""
 
     model: DiscreteModel
     horizon: int
@@ -58,6 +66,8 @@ class MPCSpec(NamedTuple):
     qp_method: str = "auto"
     sqp_iterations: int = 30
     sqp_tol: float = 1e-7
+    sqp_hessian: str = "exact"
+    sqp_line_search: int = 10
     linear_rows_checked: bool = False
     soft_state_weight: float | None = None
 
@@ -123,6 +133,11 @@ def check_spec(spec) -> None:
     checks.integer("spec.sqp_iterations", spec.sqp_iterations, 1)
     checks.positive_float("spec.qp_tol", spec.qp_tol)
     checks.positive_float("spec.sqp_tol", spec.sqp_tol)
+    if spec.sqp_hessian not in SQP_HESSIANS:
+        raise ValueError(
+            f"spec.sqp_hessian: expected one of {SQP_HESSIANS}, got {spec.sqp_hessian!r}"
+        )
+    checks.integer("spec.sqp_line_search", spec.sqp_line_search, 0)
     if spec.soft_state_weight is not None:
         checks.positive_float("spec.soft_state_weight", spec.soft_state_weight)
     if not isinstance(spec.linear_rows_checked, bool):
@@ -165,7 +180,18 @@ def check_params(spec, params) -> None:
     if params.u_ref is not None:
         checks.as_array("params.u_ref", params.u_ref, shape=(None, nu))
         checks.finite("params.u_ref", params.u_ref)
-    if params.u_safe is not None:
+    checks.ordered(
+        "params.x_lower", params.x_lower, "params.x_upper", params.x_upper, what="state bounds"
+    )
+    checks.ordered(
+        "params.u_lower",
+        params.u_lower,
+        "params.u_upper",
+        params.u_upper,
+        allow_inf=False,
+        what="input bounds",
+    )
+    if params.u_safe is not None:  # after the bounds: crossed bounds are named as such
         checks.as_array("params.u_safe", params.u_safe, shape=(nu,))
         checks.inside(
             "params.u_safe",
@@ -173,13 +199,10 @@ def check_params(spec, params) -> None:
             params.u_lower,
             params.u_upper,
             bound_names=("params.u_lower", "params.u_upper"),
+            what="an input",
         )
     checks.semidefinite("params.Q", params.Q)
     checks.semidefinite("params.R", params.R, definite=True)
-    checks.ordered("params.x_lower", params.x_lower, "params.x_upper", params.x_upper)
-    checks.ordered(
-        "params.u_lower", params.u_lower, "params.u_upper", params.u_upper, allow_inf=False
-    )
     checks.finite("params.reference", params.reference)
     checks.scalar("params.eta_w", params.eta_w, 0.0)
     checks.scalar("params.eta_H", params.eta_H, 0.0)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .linearize import linearize
-from .solvers.lqr import RiccatiSolution, reduced_lqr, solve_dare
+from .solvers.lqr import RiccatiSolution, RiccatiStatus, reduced_lqr, solve_dare
 
 TERMINALS = ("auto", "dare", "reduced", "weight", "none")
 """The terminal choices of `choose_terminal` and `setup`: the DARE, the LQR on the
@@ -110,6 +110,14 @@ def choose_terminal(
     if terminal in ("weight",) and weight is None:
         raise ValueError("terminal='weight' needs terminal_weight: (nx, nx)")
     A, B = _jacobians(model, x_goal, u_eq, model_params)
+    at_goal = (("its value", model(x_goal, jnp.asarray(u_eq, x_goal.dtype), model_params)),)
+    for what, value in at_goal + (("dF/dx", A), ("dF/du", B)):
+        if not np.all(np.isfinite(np.asarray(value))):
+            raise ValueError(
+                f"model(x, u, p) at the goal (x_ref[-1], u_ref[-1]): {what} is not finite; "
+                "expected a model that is finite and differentiable at the goal (the terminal "
+                "is its linearization there)"
+            )
     rank = controllable_rank(A, B)
     candidates = {
         "dare": lambda: dare_terminal(model, u_eq),
@@ -130,11 +138,13 @@ def choose_terminal(
             if terminal == "auto" and name != "dare":
                 warnings.warn(
                     f"the Riccati equation at the goal has no stabilizing solution (tried "
-                    f"{tried}); using terminal={name!r} (controllable rank {rank} of {nx})",
+                    f"{'; '.join(tried)}); using terminal={name!r} (controllable rank {rank} "
+                    f"of {nx})",
                     stacklevel=3,
                 )
             return name, lqr
-        tried.append(f"{name}: status {status}")
+        known = status in {int(s) for s in RiccatiStatus}
+        tried.append(f"{name}: {RiccatiStatus(status).name if known else f'status {status}'}")
     raise ValueError(
         f"terminal={terminal!r} does not solve at the goal ({'; '.join(tried)}); the "
         f"controllable rank is {rank} of {nx}: pass terminal='reduced', 'weight' or 'none'"

@@ -9,14 +9,10 @@ of the terminal weight (implicit, `lqr.solve_dare`).
 
 Two modes (`gradient_mode`):
 
-* `"reverse"` (default): `jax.grad` through the episode. The online loop of the smooth MPC (one
-  linear OCP per period) is reverse-differentiable; the controller's `init` is not when it runs
-  the SQP (`lax.while_loop`, as the smooth MPC's offline first plan does), so `init` is
-  differentiated in forward mode (`jax.jacfwd` over `theta`, cheap for a few parameters) and its
-  Jacobian is contracted with the reverse cotangent (a `custom_vjp`). Needs a controller whose
-  `step` has no while loop: the smooth MPC with `converge=False`.
-* `"forward"`: `jax.jacfwd` of the whole objective: works for every controller (the ideal and
-  time-triggered MPC solve OCP 1 by SQP at every solve), costs one tangent per parameter.
+* `"reverse"` (default): `jax.grad` through the episode, every controller: the SQP of OCP 1
+  (the smooth MPC's first plan, every solve of the ideal and time-triggered MPC) carries the
+  implicit derivative of its converged plan (`jaxmpc.sqp`), the linear OCP the QP's.
+* `"forward"`: `jax.jacfwd` of the whole objective, one tangent per parameter.
 
 `tune` runs an optax optimizer on `theta` and returns the history of the loss.
 """
@@ -123,33 +119,6 @@ def tracking_loss(traj: Trajectory, params: MPCParams) -> jax.Array:
     return jnp.mean(jnp.sum(error**2, axis=-1))
 
 
-def _forward_mode_init(controller: Controller, x0, to_params):
-    """`theta -> controller.init(x0, to_params(theta))` with a VJP from `jax.jacfwd`."""
-
-    def init(theta):
-        return controller.init(x0, to_params(theta))
-
-    @jax.custom_vjp
-    def wrapped(theta):
-        return init(theta)
-
-    def fwd(theta):
-        return init(theta), theta
-
-    def bwd(theta, cotangent):
-        flat, unravel = ravel_pytree(theta)
-        jac = jax.jacfwd(lambda v: init(unravel(v)))(flat)
-        total = jnp.zeros_like(flat)
-        for ct, J in zip(jax.tree.leaves(cotangent), jax.tree.leaves(jac), strict=True):
-            if ct.dtype == jax.dtypes.float0 or not jnp.issubdtype(J.dtype, jnp.floating):
-                continue
-            total = total + jnp.tensordot(ct, J, axes=ct.ndim)
-        return (unravel(total),)
-
-    wrapped.defvjp(fwd, bwd)
-    return wrapped
-
-
 def closed_loop_objective(
     controller: Controller,
     task: TuningTask,
@@ -160,17 +129,15 @@ def closed_loop_objective(
     """`theta -> mean_s loss(simulate(controller, ..., disturbances[s], to_params(theta)))`.
 
     `to_params` defaults to `theta.apply(task.params)`. With `gradient_mode="reverse"` the
-    controller's `init` is differentiated in forward mode (see the module docstring); with
-    `"forward"` the function is meant for `jax.jacfwd`/`jax.jvp`.
+    function is meant for `jax.grad`, with `"forward"` for `jax.jacfwd`/`jax.jvp` (module
+    docstring).
     """
     if gradient_mode not in MODES:
         raise ValueError(f"gradient_mode must be one of {MODES}, got {gradient_mode!r}")
     to_params = (lambda theta: theta.apply(task.params)) if to_params is None else to_params
-    init = (
-        _forward_mode_init(controller, task.x0, to_params)
-        if gradient_mode == "reverse"
-        else lambda theta: controller.init(task.x0, to_params(theta))
-    )
+
+    def init(theta):
+        return controller.init(task.x0, to_params(theta))
 
     def objective(theta):
         params = to_params(theta)

@@ -62,6 +62,7 @@ def native(request):
 LONGEST_FIRST = (
     "test_controllers.py",
     "test_codegen.py",
+    "test_sqp.py",
     "test_proven_tube.py",
     "test_qp.py",
     "test_native.py",
@@ -72,6 +73,7 @@ LONGEST_FIRST = (
     "test_mjx_closed_loop.py",
     "test_faults.py",
     "test_gradients.py",
+    "test_multiprocess.py",
 )
 
 

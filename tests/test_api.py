@@ -67,6 +67,8 @@ PUBLIC = {
     "time_triggered_mpc",
     "total_disturbance",
     "tracking_task",
+    "plot_run",
+    "summary",
 }
 
 
@@ -92,7 +94,7 @@ def test_import_does_not_enable_x64():
 FACES = {
     "jaxmpc.arm": {"arm_setup", "reaching_task", "tracking_task", "forward_kinematics", "Task"},
     "jaxmpc.control": {"Controller", "StepInfo", "ideal_mpc", "smooth_mpc", "tightening"},
-    "jaxmpc.experiments": {"run_task", "seed_statistics"},
+    "jaxmpc.experiments": {"run_task", "seed_statistics", "summary", "plot_run", "RunSummary"},
     "jaxmpc.report": {"markdown_table", "time_call", "time_calls", "jsonable"},
     "jaxmpc.solvers": {"QP", "QPSolution", "QPStatus", "solve_qp", "solve_dare"},
     "jaxmpc.validation": {"run_validation", "verdict_table", "verdict_summary", "Sizes"},

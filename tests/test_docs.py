@@ -76,9 +76,12 @@ def directives(page: str) -> list[str]:
 def site(tmp_path_factory):
     require("mkdocs")
     out = tmp_path_factory.mktemp("site")
+    # Built from another directory with `-f`: every path in mkdocs.yml (snippets, hooks,
+    # mkdocstrings) must be relative to the file, not to the working directory.
+    config = str(ROOT / "mkdocs.yml")
     proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(out)],
-        cwd=ROOT,
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-f", config, "--site-dir", str(out)],
+        cwd=out.parent,
         capture_output=True,
         text=True,
         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},

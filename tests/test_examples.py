@@ -8,6 +8,7 @@ import contextlib
 import importlib
 import io
 import json
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -23,7 +24,7 @@ pytestmark = pytest.mark.slow
 EXAMPLES_RUN = ("torque_arm", "unicycle")
 
 
-def _run(name):
+def _run(name, *args):
     sys.path.insert(0, str(EXAMPLES))
     try:
         module = importlib.import_module(name)
@@ -32,7 +33,7 @@ def _run(name):
     out = io.StringIO()
     with contextlib.redirect_stdout(out), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        problem, compiled = module.main(["--quick"])
+        problem, compiled = module.main(["--quick", *args])
     lines = [json.loads(s) for s in out.getvalue().splitlines() if s.startswith("{")]
     return module, problem, compiled, lines, out.getvalue()
 
@@ -55,9 +56,10 @@ def nonlinear(request):
 
 
 @pytest.fixture(scope="module")
-def mjcf():
+def mjcf(tmp_path_factory):
     pytest.importorskip("mujoco")
-    return _run("mjcf_arm")
+    figures = tmp_path_factory.mktemp("figures")
+    return (*_run("mjcf_arm", "--plot", str(figures)), figures)
 
 
 def _assert_covered(rows):
@@ -112,10 +114,17 @@ def test_integer_and_mismatched_x0_raise(nonlinear):
 
 @pytest.mark.xdist_group("example-mjcf_arm")
 def test_mjcf_arm(mjcf):
-    _, problem, _, lines, text = mjcf
+    _, problem, _, lines, text, figures = mjcf
     assert "locked ('shoulder_pan_joint', 'wrist_2_joint', 'wrist_3_joint')" in text
     assert problem.terminal == "dare" and problem.label == "estimated"
     rows = _rows(lines, _levels(lines)[0])
     _assert_covered(rows)
     assert rows["smooth"]["disturbance_exceeded_samples"] == 0
     assert rows["smooth"]["final_error"] < 0.05
+    # Our stand-in (examples/assets/ur_like_arm.xml): joints 1, 5, 6 locked, its `home`
+    # keyframe trimmed to the three active joints (the start), its site the tool point.
+    assert "start (keyframe home) [-1.2, 1.0, -0.5]" in text
+    assert re.search(r"final tip error [0-9.]+ mm", text)
+    # The example's report: jaxmpc.summary's table and jaxmpc.plot_run's figure.
+    assert "| smooth | " in text and "SOLVED: 12" in text
+    assert (figures / "mjcf_arm_0.png").read_bytes()[:4] == b"\x89PNG"

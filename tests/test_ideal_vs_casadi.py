@@ -18,16 +18,18 @@ from _refs import require
 require("casadi")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.bench_instances import random_states  # noqa: E402
 from benchmarks.peers.casadi_mpc import CasadiMPC  # noqa: E402
 from jaxmpc.arm import tasks  # noqa: E402
 from jaxmpc.control import ideal_mpc  # noqa: E402
 from jaxmpc.experiments import metrics  # noqa: E402
 from jaxmpc.experiments.paper import closed_loop  # noqa: E402
 from jaxmpc.linearize import rollout  # noqa: E402
-from jaxmpc.mpc import is_usable, solve_nonlinear_ocp  # noqa: E402
+from jaxmpc.mpc import OCPStatus  # noqa: E402
 from jaxmpc.ocp import Prediction  # noqa: E402
 from jaxmpc.plants.analytic import analytic_arm_plant  # noqa: E402
 from jaxmpc.spec import reference_window  # noqa: E402
+from jaxmpc.sqp import solve_nonlinear_ocp  # noqa: E402
 
 # One worker runs this module: its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("test_ideal_vs_casadi")
@@ -41,26 +43,51 @@ def problem():
     return task, tasks.arm_setup(task.reference)
 
 
-@pytest.mark.slow
-def test_initial_ocp_matches_ipopt(problem):
-    task, setup = problem
+@pytest.fixture(scope="module")
+def ocp1(problem):
+    """The jitted OCP 1 at t = 0 from zero inputs, `x0 -> OCPSolution`, and the IPOPT peer
+    with its reference window and terminal weight."""
+    _, setup = problem
     spec, params = setup.spec, setup.params
-    x0 = jnp.asarray(task.x0)
-    us = jnp.zeros((spec.horizon, spec.nu), x0.dtype)
-    guess = Prediction(rollout(spec.model, x0, us, params.model), us)
-    sol = jax.jit(lambda x0, g, p: solve_nonlinear_ocp(spec, p, x0, g, 0))(x0, guess, params)
-    # At x0 the default 15 SQP iterations stop short of sqp_tol (status SQP_NOT_CONVERGED,
-    # which the controller accepts); the objective has converged far below 1e-6 regardless.
-    assert bool(is_usable(sol.status))
+
+    def solve(x0):
+        us = jnp.zeros((spec.horizon, spec.nu), x0.dtype)
+        guess = Prediction(rollout(spec.model, x0, us, params.model), us)
+        return solve_nonlinear_ocp(spec, params, x0, guess, 0)
 
     peer = CasadiMPC(horizon=spec.horizon, delta=spec.delta)
     window = np.asarray(reference_window(params, 0, spec.horizon + 1))
     P = np.asarray(spec.lqr(window[-1], params.model, params.Q, params.R).P)
-    u_plan, stats = peer.solve(task.x0, window, P)
+    return jax.jit(solve), lambda x0: peer.solve(np.asarray(x0), window, P)
+
+
+@pytest.mark.slow
+def test_initial_ocp_matches_ipopt(problem, ocp1):
+    task, _ = problem
+    solve, ipopt = ocp1
+    sol = solve(jnp.asarray(task.x0))
+    assert int(sol.status) == OCPStatus.SOLVED, int(sol.status)
+    u_plan, stats = ipopt(task.x0)
     assert stats["success"], stats["status"]
     # Both start from zero inputs and land in the same local optimum here.
     assert float(sol.cost) == pytest.approx(stats["objective"], rel=1e-8)  # observed 2.7e-11
     np.testing.assert_allclose(np.asarray(sol.plan.us[0]), u_plan[0], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_ocp1_converges_from_random_states_like_ipopt(ocp1):
+    """Random feasible states (`bench_instances.random_states`, seed 0): the first 18 hold the
+    3 that the Gauss-Newton SQP left SQP_NOT_CONVERGED after 30 iterations (4, 6, 17)."""
+    solve, ipopt = ocp1
+    x0s = random_states(jax.random.key(0), 18, jnp.float64)
+    for i, x0 in enumerate(x0s):
+        sol = solve(x0)
+        assert int(sol.status) == OCPStatus.SOLVED, (i, int(sol.status))
+        assert int(sol.iterations) <= 12, (i, int(sol.iterations))  # observed at most 8
+        _, stats = ipopt(x0)
+        assert stats["success"], (i, stats["status"])
+        # Observed within 6.6e-10 on 64 states: the same local optimum from the same start.
+        assert float(sol.cost) == pytest.approx(stats["objective"], rel=1e-8), i
 
 
 @pytest.mark.slow

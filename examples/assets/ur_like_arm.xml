@@ -1,10 +1,12 @@
 <!--
-  A six-joint industrial arm written the way published MJCF arms are (after MuJoCo Menagerie's
-  universal_robots_ur5e/ur5e.xml, from memory, simplified: meshes replaced by capsules,
-  masses rounded): every joint driven by a position servo (<general biastype="affine">), no
-  end-effector site (the tool flange is 0.1 m along wrist_3_link's y axis), the default Euler
-  integrator, gravity on. Not the published file: none can be downloaded here. The example
-  examples/mjcf_arm.py loads it unchanged.
+  A six-joint industrial arm written by hand in this project the way published MJCF arms are
+  (a UR5e-style chain after the layout of MuJoCo Menagerie's universal_robots_ur5e/ur5e.xml,
+  from memory, not copied from it: capsules instead of meshes, our own rounded masses, gains
+  and poses; a stand-in, not the published file): every joint driven by a position servo
+  (<general biastype="affine">), the tool point a site (`attachment_site`, 0.1 m along
+  wrist_3_link's y axis, its z axis pointing out of the flange), a `home` keyframe sized for
+  all six joints (qpos and ctrl), the default Euler integrator, gravity on.
+  examples/mjcf_arm.py and tests/test_mjcf.py load it unchanged.
 -->
 <mujoco model="ur_like_arm">
   <compiler angle="radian" autolimits="true"/>
@@ -47,6 +49,7 @@
                   <inertial pos="0 0.07 0" mass="0.4" diaginertia="0.0002 0.0002 0.0003"/>
                   <joint name="wrist_3_joint"/>
                   <geom fromto="0 0 0 0 0.1 0"/>
+                  <site name="attachment_site" pos="0 0.1 0" quat="1 -1 0 0"/>
                 </body>
               </body>
             </body>
@@ -63,4 +66,9 @@
     <general class="size1" name="wrist_2" joint="wrist_2_joint"/>
     <general class="size1" name="wrist_3" joint="wrist_3_joint"/>
   </actuator>
+  <keyframe>
+    <!-- Our own pose: shoulder_lift, elbow, wrist_1 at examples/mjcf_arm.py's start, the other
+         three away from 0 (a loader that locks them must drop their values, not keep them). -->
+    <key name="home" qpos="0.4 -1.2 1.0 -0.5 0.7 -0.3" ctrl="0.4 -1.2 1.0 -0.5 0.7 -0.3"/>
+  </keyframe>
 </mujoco>

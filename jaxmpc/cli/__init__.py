@@ -4,10 +4,18 @@ faults | mjx` (and `python -m jaxmpc.validation`, which is `jaxmpc validate`).
 The CLI is an application, so it chooses the precision, and this is the one place that does:
 float64 unless `--float32` (the validation, the fault campaign and the MJX runs always use
 float64). The command bodies are in `jaxmpc.cli.commands`.
+
+Several processes: every command first joins the processes the environment describes
+(`jaxmpc.multiprocess.initialize`: JAX's variables, SLURM's or Open MPI's; nothing for one).
+`montecarlo` and `validate` then split their episodes over every process's devices and
+process 0 alone prints and writes the results; `--processes N [--devices-per-process K]`
+starts the `N` processes on this machine itself (`multiprocess.launch`).
 """
 
 import argparse
+import os
 import sys
+import traceback
 
 CONTROLLER_HELP = "ideal | time-triggered | smooth"
 _FLOAT64_ONLY = ("validate", "faults", "mjx")
@@ -16,8 +24,15 @@ _FLOAT64_ONLY = ("validate", "faults", "mjx")
 def _configure(args) -> str:
     import jax
 
-    from .. import compile_cache
+    from .. import compile_cache, multiprocess
 
+    layout = multiprocess.initialize()
+    wanted = getattr(args, "processes", 1)
+    if wanted > 1 and layout.processes != wanted:
+        raise SystemExit(
+            f"error: --processes {wanted}, but the environment describes {layout.processes} "
+            f"process(es) ({layout.source})"
+        )
     float32 = getattr(args, "float32", False) and args.command not in _FLOAT64_ONLY
     jax.config.update("jax_enable_x64", not float32)
     if not args.no_compile_cache:
@@ -34,6 +49,21 @@ def _common(p):
     p.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats of each loop")
+
+
+def _layout_options(p):
+    p.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="run as this many JAX processes on this machine (jaxmpc.multiprocess.launch)",
+    )
+    p.add_argument(
+        "--devices-per-process",
+        type=int,
+        default=None,
+        help="with --processes: CPU devices of each process",
+    )
 
 
 def _add_paper_commands(sub):
@@ -91,6 +121,14 @@ def _add_study_commands(sub):
         choices=("uniform_ball", "sphere", "constant", "bang_bang"),
     )
     mc.add_argument("--out", default=None)
+    mc.add_argument("--chunk", type=int, default=250, help="episodes per batched run")
+    mc.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="devices to split each chunk over (default: all of every process's)",
+    )
+    _layout_options(mc)
     _common(mc)
     mc.set_defaults(func="cmd_montecarlo")
 
@@ -123,6 +161,7 @@ def _add_validation_commands(sub):
     val.add_argument("--plan", default="reaching", choices=("reaching", "random"))
     val.add_argument("--seed", type=int, default=0)
     val.add_argument("--no-closed-loop", action="store_true")
+    _layout_options(val)
     val.set_defaults(func="cmd_validate", steps=1)
 
     faults = sub.add_parser("faults", help="closed-loop fault campaign (smooth MPC, arm)")
@@ -183,14 +222,39 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Parse `argv` (default `sys.argv[1:]`), set the precision, run the command."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     if args.steps < 1:
         print("error: --steps must be >= 1", file=sys.stderr)
         return 2
+    if getattr(args, "processes", 1) < 1:
+        print("error: --processes must be >= 1", file=sys.stderr)
+        return 2
+    if getattr(args, "processes", 1) > 1 and "JAX_PROCESS_ID" not in os.environ:
+        return _launch(argv, args)
     args.precision = _configure(args)
+    import jax
+
     from . import commands
 
-    return getattr(commands, args.func)(args)
+    if jax.process_count() == 1:
+        return getattr(commands, args.func)(args)
+    try:
+        return getattr(commands, args.func)(args)
+    except Exception:
+        # Exit now: at a normal exit JAX would wait for the other processes, which may be
+        # waiting for this one (the launcher, or their heartbeat timeout, stops them).
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+
+
+def _launch(argv, args) -> int:
+    """`jaxmpc ... --processes N`: the same command line as `N` processes on this machine."""
+    from ..multiprocess import launch
+
+    entry = "import sys; from jaxmpc.cli import main; sys.exit(main(sys.argv[1:]))"
+    return launch([sys.executable, "-c", entry, *argv], args.processes, args.devices_per_process)
 
 
 if __name__ == "__main__":

@@ -170,19 +170,47 @@ def _measured_delay(args, report):
     return m
 
 
+def _is_lead() -> bool:
+    """Process 0 of several (or the only one): the one that prints and writes results."""
+    import jax
+
+    return jax.process_index() == 0
+
+
 def cmd_montecarlo(args):
     from ..experiments.montecarlo import constraint_monte_carlo
 
     dtype = args.precision
-    report = progress_printer(args.quiet)
+    lead = _is_lead()
+    report = progress_printer(args.quiet or not lead)
+    devices = args.devices
+    if devices is None:
+        import jax
+
+        count = len(jax.devices())  # every process's
+        devices = None if count == 1 else count  # one: the plain (unsharded) loop
     rows = []
     for tube in args.tubes:
-        report(f"{args.task}: smooth MPC, {tube} tube, {args.samples} episodes")
+        report(
+            f"{args.task}: smooth MPC, {tube} tube, {args.samples} episodes on "
+            f"{devices or 1} device(s)"
+        )
         rows.append(
             constraint_monte_carlo(
-                args.task, tube, args.samples, args.steps, args.eta1, args.disturbance, args.seed
+                args.task,
+                tube,
+                args.samples,
+                args.steps,
+                args.eta1,
+                args.disturbance,
+                args.seed,
+                chunk=args.chunk,
+                devices=devices,
+                progress=lambda done, seconds: report(f"  {done} episodes in {seconds:.1f} s"),
             )
         )
+    if not lead:
+        return 0
     print(f"precision: {dtype}")
     print(json.dumps(rows, indent=2))
     if args.out:
@@ -264,6 +292,7 @@ def cmd_validate(args):
 
     sizes = Sizes.full() if args.full else Sizes.from_env()
     report = run_validation(sizes, args.eta_1, args.plan, args.seed, not args.no_closed_loop)
-    write_outputs(report, args.out)
-    print(to_markdown(verdict_table(report)))
+    if _is_lead():
+        write_outputs(report, args.out)
+        print(to_markdown(verdict_table(report)))
     return 0

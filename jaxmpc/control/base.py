@@ -26,8 +26,10 @@ class StepInfo(NamedTuple):
     """Per-sample record. `solved`: a solve started at this sample; `status`: the last solve's
     `mpc.OCPStatus`; `fallback`: the last solve's plan was replaced by the fallback, or the
     plan due at the last switch was late (`overrun`) and the previous one was shifted instead;
-    `nominal: (nx,)`: the nominal state the input refers to; `tube_radius`: bound on
-    the angle deviation from `nominal` (0 without a tube); `saturated`: the input was clipped;
+    `nominal: (nx,)`: the nominal state the input refers to; `tube_radius: ()`: the tube's
+    radius at this sample, a bound on the Euclidean norm of the deviation from `nominal` of
+    the rows the tube covers (`spec.nonlinear_rows`, default all; the arm's angles), 0
+    without a tube; `saturated`: the input was clipped;
     `nonfinite`: the computed input was not finite (zero applied); `iterations`: SQP
     iterations of this sample's solve (1 for the smooth MPC's OCP 2, 0 if no solve);
     `qp_iterations`: interior point iterations of the last QP of this sample's solve (0 if

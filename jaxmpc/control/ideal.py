@@ -19,12 +19,12 @@ from ..mpc import (
     cold_guess,
     is_usable,
     shift_guess,
-    solve_nonlinear_ocp,
     terminal_memo,
 )
 from ..ocp import Prediction
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_spec
+from ..sqp import solve_nonlinear_ocp
 from .base import (
     Controller,
     Monitor,

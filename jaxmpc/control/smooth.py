@@ -23,12 +23,12 @@ from ..mpc import (
     linearize_guess,
     shift_guess,
     solve_linear_ocp,
-    solve_nonlinear_ocp,
     terminal_memo,
 )
 from ..ocp import Prediction, shift_solution, zero_solution
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_delay, check_spec
+from ..sqp import solve_nonlinear_ocp
 from .base import (
     Controller,
     Monitor,

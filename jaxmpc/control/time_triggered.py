@@ -17,10 +17,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..mpc import TerminalMemo, is_usable, shift_guess, solve_nonlinear_ocp, terminal_memo
+from ..mpc import TerminalMemo, is_usable, shift_guess, terminal_memo
 from ..ocp import shift_solution, zero_solution
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_delay, check_spec, safe_inputs
+from ..sqp import solve_nonlinear_ocp
 from .base import (
     Controller,
     Monitor,

@@ -5,8 +5,9 @@
 * `seeds`: the same closed loops over many disturbance seeds, with solve statuses;
 * `montecarlo`: vmapped constraint Monte Carlo of the smooth MPC;
 * `faults`: the fault campaign; `realtime`: delays from this machine's solve times;
-* `mjx`: the MuJoCo/MJX closed loops (imports MuJoCo); `plots`: figures (matplotlib);
-* `metrics`: per-episode metrics.
+* `mjx`: the MuJoCo/MJX closed loops (imports MuJoCo); `plots`: the arm's figures (matplotlib);
+* `metrics`: per-episode metrics; `report_run`: a table (`summary`) and a figure (`plot_run`)
+  of closed loops on any plant.
 
 Tables and timings are written by `jaxmpc.report`; the command lines are `jaxmpc.cli`.
 """
@@ -19,6 +20,9 @@ from .paper import PAPER_DELAYS as PAPER_DELAYS
 from .paper import make_controller as make_controller
 from .paper import run_task as run_task
 from .paper import table_one as table_one
+from .report_run import RunSummary as RunSummary
+from .report_run import plot_run as plot_run
+from .report_run import summary as summary
 from .seeds import seed_statistics as seed_statistics
 
 __all__ = [
@@ -29,6 +33,9 @@ __all__ = [
     "episode_metrics",
     "make_controller",
     "run_task",
+    "RunSummary",
+    "plot_run",
     "seed_statistics",
+    "summary",
     "table_one",
 ]

@@ -15,9 +15,10 @@ import numpy as np
 
 from ..arm.tasks import arm_setup, make_task
 from ..control import smooth_mpc
-from ..mpc import shift_guess, solve_nonlinear_ocp
+from ..mpc import shift_guess
 from ..plants.analytic import analytic_arm_plant
 from ..report import time_call
+from ..sqp import solve_nonlinear_ocp
 from .metrics import delay_samples
 from .paper import closed_loop, run_task
 

@@ -1,6 +1,6 @@
 """The `Plant` of a `mjcf.JointArm`, its nominal model and its calibration (see `mjcf`).
 
-    arm = load_joint_arm(path, joints, body, offset, integrator="implicitfast")
+    arm = load_joint_arm(path, joints, site="attachment_site")  # or body, offset
     plant = joint_plant(arm)                    # x = q: (n,), u = qdot command: (n,)
     model = joint_integrator(arm.delta)         # x+ = x + delta u
     cal = calibrate(plant, model, x0, us)       # one-step errors from rest: first, rest, bound

@@ -1,0 +1,200 @@
+"""OCP 1's SQP (`jaxmpc.sqp`): its derivatives against central finite differences (float64).
+
+Through one solve of the paper's arm (reverse mode for a scalar loss in every parameter
+group, forward mode for the whole plan: zero at the saturated inputs, where the true
+derivative is 0), through the ideal MPC's closed loop on the arm, and through a time-triggered
+MPC's closed loop on a pendulum (a second plant, with a model parameter). The convergence
+from random starts against IPOPT is in `test_ideal_vs_casadi.py`.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmpc
+from jaxmpc.arm import model as arm
+from jaxmpc.arm import tasks
+from jaxmpc.control import ideal_mpc, time_triggered_mpc
+from jaxmpc.experiments.paper import closed_loop
+from jaxmpc.mpc import cold_guess
+from jaxmpc.plants.analytic import analytic_arm_plant
+from jaxmpc.sqp import solve_nonlinear_ocp
+
+# One worker runs this module: its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("test_sqp")
+
+N = 5
+H = 1e-6
+RTOL = 2e-5
+TIGHT = {"qp_tol": 1e-12, "qp_iterations": 100, "sqp_tol": 1e-11}
+
+
+def _central(f, point, direction):
+    moved = lambda s: jax.tree.map(lambda a, d: a + s * d, point, direction)  # noqa: E731
+    return (f(moved(H)) - f(moved(-H))) / (2 * H)
+
+
+def _dot(grad, direction):
+    pairs = zip(jax.tree.leaves(grad), jax.tree.leaves(direction), strict=True)
+    return sum(jnp.sum(g * d) for g, d in pairs)
+
+
+def _close(ad, fd, rtol=RTOL):
+    ad, fd = float(ad), float(fd)
+    scale = max(abs(ad), abs(fd))
+    return scale < 1e-8 or abs(ad - fd) <= rtol * scale, (ad, fd)
+
+
+def _direction(point, rng, *groups):
+    """A direction in `(params, x0)`: zero except the named groups (random normal; "x0",
+    "lengths" or a field of `MPCParams`)."""
+    params, x0 = jax.tree.map(jnp.zeros_like, point)
+    fields = {
+        k: jnp.asarray(rng.normal(size=np.shape(getattr(params, k))))
+        for k in groups
+        if k not in ("x0", "lengths")
+    }
+    for weight in ("Q", "R"):  # weights stay symmetric
+        if weight in fields:
+            fields[weight] = fields[weight] + fields[weight].T
+    if "lengths" in groups:
+        fields["model"] = arm.ArmParams(jnp.asarray(rng.normal(size=3)))
+    dx = jnp.asarray(rng.normal(size=x0.shape)) if "x0" in groups else x0
+    return params._replace(**fields), dx
+
+
+@pytest.fixture(scope="module")
+def arm_solve():
+    """The arm at N = 5 toward a goal its inputs saturate for at first, with joint 2's upper
+    bound active and a lower bound on the tip's x (a row nonlinear in the inputs, whose
+    curvature enters the Lagrangian): `(spec, point, loss, grad, plan_jvp, solve)`."""
+    task = tasks.reaching_task(steps=4, horizon=N)
+    setup = tasks.arm_setup(task.reference, horizon=N, bound_samples=500)
+    spec = setup.spec._replace(state_rows=(0, 2, 3, 4), **TIGHT)
+    x0 = jnp.asarray(task.x0)
+    goal = x0.at[2:].add(jnp.asarray([0.5, -0.25, 0.02]))
+    goal = goal.at[:2].set(arm.forward_kinematics(goal[2:], setup.params.model))
+    params = setup.params._replace(
+        reference=jnp.broadcast_to(goal, setup.params.reference.shape),
+        x_upper=setup.params.x_upper.at[3].set(x0[3] + 0.03),
+        x_lower=setup.params.x_lower.at[0].set(-0.15),  # the tip would pass -0.18
+    )
+    guess = cold_guess(spec, params, x0)
+    weights = jnp.asarray(np.random.default_rng(0).normal(size=(N, arm.NU)))
+
+    def solve(point):
+        return solve_nonlinear_ocp(spec, point[0], point[1], guess, 0)
+
+    def loss(point):
+        sol = solve(point)
+        return jnp.sum(weights * sol.plan.us) + jnp.sum(sol.plan.xs[1:, :2] ** 2) + sol.cost
+
+    plan_jvp = jax.jit(lambda p, d: jax.jvp(lambda q: solve(q).plan.us, (p,), (d,)))
+    point = (params, x0)
+    return spec, point, jax.jit(loss), jax.jit(jax.grad(loss))(point), plan_jvp, jax.jit(solve)
+
+
+def test_the_arm_case_is_mixed(arm_solve):
+    spec, point, *_, solve = arm_solve
+    sol = solve(point)
+    assert int(sol.status) == jaxmpc.OCPStatus.SOLVED
+    saturated = np.abs(np.abs(np.asarray(sol.plan.us)) - np.pi / 16) < 1e-9
+    assert 0 < saturated.sum() < saturated.size, saturated  # some inputs at a bound, not all
+    y = np.asarray(sol.qp.y).reshape(N, len(spec.state_rows))
+    assert np.max(y[:, 2]) > 1e-6  # joint 2's upper bound is active
+    assert np.min(y[:, 0]) < -1e-3  # and the tip's lower bound
+
+
+@pytest.mark.parametrize(
+    "groups", [("x0",), ("Q",), ("R",), ("reference",), ("lengths",), ("x_lower", "u_upper")]
+)
+def test_reverse_mode_through_one_solve(arm_solve, groups):
+    _, point, loss, grad, *_ = arm_solve
+    direction = _direction(point, np.random.default_rng(len(groups[0])), *groups)
+    ok, values = _close(_dot(grad, direction), _central(loss, point, direction))
+    assert ok, (groups, values)
+
+
+def test_forward_mode_plan_is_zero_at_saturated_inputs(arm_solve):
+    _, point, *_, plan_jvp, solve = arm_solve
+    direction = _direction(point, np.random.default_rng(7), "x0", "Q")
+    us, dus = plan_jvp(point, direction)
+    fd = np.asarray(_central(lambda p: solve(p).plan.us, point, direction))
+    saturated = np.abs(np.abs(np.asarray(us)) - np.pi / 16) < 1e-9
+    np.testing.assert_allclose(np.asarray(dus)[saturated], 0.0, atol=1e-10)
+    np.testing.assert_allclose(fd[saturated], 0.0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(dus), fd, rtol=1e-4, atol=1e-7)
+    assert np.max(np.abs(fd[~saturated])) > 1e-2  # the interior inputs do move
+
+
+@pytest.mark.slow
+def test_reverse_mode_through_the_ideal_closed_loop():
+    steps = 12
+    task = tasks.reaching_task(steps=steps, horizon=N)
+    setup = tasks.arm_setup(task.reference, horizon=N, bound_samples=500)
+    spec = setup.spec._replace(**TIGHT)
+    loop = closed_loop(ideal_mpc(spec), analytic_arm_plant(spec.delta))
+    w = jnp.zeros((steps, arm.NX))
+
+    def loss(point):
+        traj = loop(point[1], w, point[0])
+        return jnp.sum(traj.xs[:, :2] ** 2) + jnp.sum(traj.us**2)
+
+    point = (setup.params, jnp.asarray(task.x0))
+    grad = jax.jit(jax.grad(loss))(point)
+    rng = np.random.default_rng(1)
+    for groups in (("x0",), ("Q", "lengths")):
+        direction = _direction(point, rng, *groups)
+        ok, values = _close(_dot(grad, direction), _central(jax.jit(loss), point, direction))
+        assert ok, (groups, values)
+
+
+def pendulum(x, u, p):
+    """A damped pendulum, one explicit Euler step of 0.1 s; `p = (gravity,)`."""
+    theta, omega = x
+    accel = -p[0] * jnp.sin(theta) - 0.2 * omega + u[0]
+    return jnp.stack([theta + 0.1 * omega, omega + 0.1 * accel])
+
+
+@pytest.mark.slow
+def test_reverse_mode_through_a_time_triggered_closed_loop_of_a_pendulum():
+    steps, horizon = 12, 8
+    problem = jaxmpc.setup(
+        pendulum,
+        x_ref=jnp.asarray([1.0, 0.0]),
+        x_lower=jnp.asarray([-1.0, -1.5]),
+        x_upper=jnp.asarray([1.5, 0.8]),
+        u_lower=-jnp.ones(1),
+        u_upper=jnp.ones(1) * 2.5,
+        Q=jnp.diag(jnp.asarray([2.0, 0.1])),
+        R=jnp.eye(1) * 0.05,
+        horizon=horizon,
+        delta=0.1,
+        model_params=(9.81,),
+        bound_samples=500,
+        **TIGHT,
+    )
+    plant = jaxmpc.additive_plant(pendulum, nx=2, nu=1, params=(jnp.asarray(9.81),))
+    loop = closed_loop(time_triggered_mpc(problem.spec, 2), plant)
+    w = jnp.zeros((steps, 2))
+
+    def loss(point):
+        traj = loop(point[1], w, point[0])
+        return jnp.sum((traj.xs[:, 0] - 1.0) ** 2) + jnp.sum(traj.us**2)
+
+    point = (problem.params, jnp.asarray([0.0, 0.0]))
+    traj = loop(point[1], w, point[0])
+    assert np.all(np.asarray(traj.info.status) == 0), traj.info.status
+    assert np.any(np.asarray(traj.xs[:, 1]) > 0.8 - 1e-6)  # the speed bound is reached
+    grad = jax.jit(jax.grad(loss))(point)
+    rng = np.random.default_rng(2)
+    params, x0 = jax.tree.map(jnp.zeros_like, point)
+    directions = [
+        (params._replace(model=(jnp.asarray(1.0),)), x0),
+        (params._replace(Q=jnp.diag(jnp.asarray(rng.normal(size=2)))), x0),
+        (params, jnp.asarray([0.05, -0.1])),
+    ]
+    for direction in directions:
+        ok, values = _close(_dot(grad, direction), _central(jax.jit(loss), point, direction))
+        assert ok, values
