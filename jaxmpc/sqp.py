@@ -15,8 +15,8 @@ Iteration `k`, at the inputs `u_k: (N, nu)` and their nominal rollout from `x0`:
    matrix positive definite wherever that block is. Where it is not (Cholesky), the
    Gauss-Newton Hessian. The linear term moves with it, `g + (H_gn - H) u_k`, so the QP's
    gradient at `u_k` stays exact. "gauss_newton" keeps the condensed Hessian: linear
-   convergence where the cost's residuals are large (the paper's arm from random states:
-   18 of 128 not converged after 30 iterations; 0 of 128 with "exact", at most 8 iterations;
+   convergence where the cost's residuals are large (the paper's arm from 1,024 random
+   states: 143 not converged after 30 iterations; none with "exact", at most 8 iterations;
    `benchmarks/sqp.py`).
 3. The QP's solution `z` gives the direction `d = z - u_k`; the step is `u_k + alpha d` for
    the first `alpha = 1, 1/2, ...` (at most `spec.sqp_line_search` halvings; 0: full steps)
