@@ -4,13 +4,12 @@ finite on the sampling box. Small models only; nothing here compiles a closed lo
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _setup_args import DELTA, setup_kwargs
 
 import jaxmpc
 from jaxmpc.control.base import StepInfo
 from jaxmpc.plants import mjcf
 from jaxmpc.problem import setup
-
-DELTA = 0.1
 
 
 def double_integrator(x, u, p):
@@ -22,25 +21,10 @@ def cart(x, u, p):
     return jnp.stack([x[0] + DELTA * x[1], x[1] + DELTA * u[0], x[2] + DELTA * x[3], x[3]])
 
 
-def _kwargs(nx, nu, **extra):
-    base = dict(
-        x_ref=np.zeros(nx),
-        x_lower=-np.ones(nx),
-        x_upper=np.ones(nx),
-        u_lower=-np.ones(nu),
-        u_upper=np.ones(nu),
-        Q=np.eye(nx),
-        R=0.1 * np.eye(nu),
-        horizon=3,
-        delta=DELTA,
-        bound_samples=200,
-    )
-    base.update(extra)
-    return base
-
-
 def _linear():
-    return setup(double_integrator, **_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3)))
+    return setup(
+        double_integrator, **setup_kwargs(2, 1, horizon=3, eta_H=0.0, curvature=np.zeros(3))
+    )
 
 
 def test_additive_plant_names_the_model_size():
@@ -71,9 +55,12 @@ def test_crossed_input_bounds_are_named_as_such():
     with pytest.raises(ValueError, match=message):
         controller.init(jnp.zeros(2), crossed)
     with pytest.raises(ValueError, match="^u_lower <= u_upper expected elementwise: crossed input"):
-        setup(double_integrator, **_kwargs(2, 1, u_lower=np.ones(1), u_upper=-np.ones(1)))
+        setup(
+            double_integrator,
+            **setup_kwargs(2, 1, horizon=3, u_lower=np.ones(1), u_upper=-np.ones(1)),
+        )
     with pytest.raises(ValueError, match="crossed state bounds at index \\(1,\\)"):
-        setup(double_integrator, **_kwargs(2, 1, x_lower=np.array([-1.0, 2.0])))
+        setup(double_integrator, **setup_kwargs(2, 1, horizon=3, x_lower=np.array([-1.0, 2.0])))
     # u_safe outside valid bounds: an input, not "a state".
     outside = problem.params._replace(u_safe=jnp.array([2.0]))
     with pytest.raises(ValueError, match="params.u_safe.*expected an input inside"):
@@ -84,7 +71,7 @@ def test_terminal_fallback_names_the_riccati_status():
     def unicycle(x, u, p):
         return x + DELTA * jnp.stack([u[0] * jnp.cos(x[2]), u[0] * jnp.sin(x[2]), u[1]])
 
-    kw = _kwargs(3, 2, x_lower=-2 * np.ones(3), x_upper=2 * np.ones(3), eta_H=1.0)
+    kw = setup_kwargs(3, 2, horizon=3, x_lower=-2 * np.ones(3), x_upper=2 * np.ones(3), eta_H=1.0)
     kw["curvature"] = np.ones(3)  # given: nothing sampled
     with pytest.warns(UserWarning, match=r"\(tried dare: NOT_STABILIZABLE\); using terminal"):
         setup(unicycle, **kw)
@@ -115,7 +102,7 @@ def _count(message):
 
 
 def test_setup_refuses_a_model_nan_on_part_of_the_box():
-    kw = _kwargs(2, 1, bound_samples=2000)
+    kw = setup_kwargs(2, 1, horizon=3, bound_samples=2000)
     with pytest.raises(ValueError, match=r"^model\(x, u, p\) is not finite at \d+ of 2009 ") as err:
         setup(_table, **kw)
     # Half the box has |x[0]| > 0.5: 2000 uniform points, the 8 vertices (all outside) and
@@ -136,10 +123,10 @@ def test_setup_refuses_an_always_nan_model():
         return jnp.sqrt(-1.0 - x**2) + u[0]
 
     with pytest.raises(ValueError, match=r"^model\(x, u, p\) is not finite at 209 of 209 .*100%"):
-        setup(nan_model, **_kwargs(2, 1))
+        setup(nan_model, **setup_kwargs(2, 1, horizon=3))
     # Bounds given, nothing sampled: the terminal, the linearization at the goal, names it.
     with pytest.raises(ValueError, match=r"at the goal \(x_ref\[-1\], u_ref\[-1\]\): its value"):
-        setup(nan_model, **_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3)))
+        setup(nan_model, **setup_kwargs(2, 1, horizon=3, eta_H=0.0, curvature=np.zeros(3)))
 
 
 def test_setup_refuses_a_nan_plant_model_and_a_nan_hessian():
@@ -147,11 +134,11 @@ def test_setup_refuses_a_nan_plant_model_and_a_nan_hessian():
         return jnp.where(x[1] > 0.9, jnp.inf, double_integrator(x, u, p))
 
     with pytest.raises(ValueError, match=r"^plant_model\(x, u, p\) is not finite at \d+ of 209"):
-        setup(double_integrator, **_kwargs(2, 1), plant_model=plant)
+        setup(double_integrator, **setup_kwargs(2, 1, horizon=3), plant_model=plant)
 
     def kink(x, u, p):  # finite, but not twice differentiable at x = 0 (the box's centre)
         return jnp.stack([x[0] + DELTA * jnp.linalg.norm(x), x[1] + DELTA * u[0]])
 
     message = r"^the Hessian norm of the model is NaN at 1 of 209 .*x=\[0.0, 0.0\]"
     with pytest.raises(ValueError, match=message):
-        setup(kink, **_kwargs(2, 1, x_ref=np.array([0.3, 0.0])))
+        setup(kink, **setup_kwargs(2, 1, horizon=3, x_ref=np.array([0.3, 0.0])))

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from _setup_args import DELTA, setup_kwargs
 
 from jaxmpc.checked import checked, value_checks
 from jaxmpc.disturbance import largest_disturbance
@@ -17,8 +18,6 @@ from jaxmpc.problem import setup, with_disturbance
 
 # One worker runs this module: its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("test_setup")
-
-DELTA = 0.1
 
 
 def double_integrator(x, u, p):
@@ -29,26 +28,9 @@ def unicycle(x, u, p):
     return x + DELTA * jnp.stack([u[0] * jnp.cos(x[2]), u[0] * jnp.sin(x[2]), u[1]])
 
 
-def _kwargs(nx, nu, **extra):
-    base = dict(
-        x_ref=np.zeros(nx),
-        x_lower=-np.ones(nx),
-        x_upper=np.ones(nx),
-        u_lower=-np.ones(nu),
-        u_upper=np.ones(nu),
-        Q=np.eye(nx),
-        R=0.1 * np.eye(nu),
-        horizon=5,
-        delta=DELTA,
-        bound_samples=200,
-    )
-    base.update(extra)
-    return base
-
-
 @pytest.fixture(scope="module")
 def linear():
-    return setup(double_integrator, **_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3)))
+    return setup(double_integrator, **setup_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3)))
 
 
 def test_dare_terminal_matches_scipy(linear):
@@ -63,7 +45,7 @@ def test_dare_terminal_matches_scipy(linear):
 
 
 def test_unstabilizable_falls_back_to_reduced():
-    kw = _kwargs(3, 2, x_lower=-2 * np.ones(3), x_upper=2 * np.ones(3))
+    kw = setup_kwargs(3, 2, x_lower=-2 * np.ones(3), x_upper=2 * np.ones(3))
     with pytest.warns(UserWarning, match="no stabilizing solution"):
         problem = setup(unicycle, **kw)
     assert problem.terminal == "reduced"
@@ -83,7 +65,7 @@ def test_unstabilizable_falls_back_to_reduced():
 
 
 def test_model_output_is_checked():
-    kw = _kwargs(2, 1)
+    kw = setup_kwargs(2, 1)
     with pytest.raises(ValueError, match=r"returned shape \(3,\).*expected \(2,\)"):
         setup(lambda x, u, p: jnp.zeros(3), **kw)
     with pytest.raises(TypeError, match="returned dtype float32"):
@@ -95,7 +77,7 @@ def test_model_output_is_checked():
 
 
 def test_bad_arguments_raise():
-    kw = _kwargs(2, 1)
+    kw = setup_kwargs(2, 1)
     with pytest.raises(ValueError, match="x_lower <= x_upper"):
         setup(double_integrator, **{**kw, "x_lower": np.array([2.0, -1.0])})
     with pytest.raises(ValueError, match="u_safe"):
@@ -114,7 +96,7 @@ def test_largest_disturbance_closed_form():
     a, b, c, N, m = 1.05, 0.2, 0.3, 5, 2
     problem = setup(
         lambda x, u, p: a * x + b * u,
-        **_kwargs(1, 1, horizon=N, eta_H=c, curvature=np.array([c, 0.0, 0.0])),
+        **setup_kwargs(1, 1, horizon=N, eta_H=c, curvature=np.array([c, 0.0, 0.0])),
     )
     P = scipy.linalg.solve_discrete_are(
         np.array([[a]]), np.array([[b]]), np.eye(1), 0.1 * np.eye(1)
@@ -129,7 +111,7 @@ def test_largest_disturbance_closed_form():
     assert bound.label == "given" and bound.eta_1_max == bound.eta_w_max
     assert np.isinf(
         largest_disturbance(
-            setup(double_integrator, **_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3))), 1
+            setup(double_integrator, **setup_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3))), 1
         ).eta_w_max
     )
 
