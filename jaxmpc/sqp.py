@@ -268,9 +268,9 @@ def _iterate(spec, params, x0, x_tight, u_tight, terminal, guess, warm, t, model
             plan = Prediction(rollout(spec.model, x0, us, params.model), us)
             return cost(ocp, plan) + mu * violation(spec, ocp, plan.xs), plan
 
-        merit0 = cost(ocp, it.plan) + mu * violation(spec, ocp, it.plan.xs)
-        lin = linearized_violation(qp, sol.z) - violation(spec, ocp, it.plan.xs)
-        slope = (qp.H @ z0 + qp.g) @ d + mu * lin
+        violated = violation(spec, ocp, it.plan.xs)
+        merit0 = cost(ocp, it.plan) + mu * violated
+        slope = (qp.H @ z0 + qp.g) @ d + mu * (linearized_violation(qp, sol.z) - violated)
         alpha, plan, _ = line_search(merit, merit0, slope, z0, d, spec.sqp_line_search)
         ok = sol.status == 0
         new = Iterate(
