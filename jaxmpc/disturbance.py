@@ -16,6 +16,7 @@ Other plans along a closed loop give other values (see the example scripts, whic
 run above `eta_w_max` and the smooth MPC reports `TUBE_UNSETTLED`.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -57,6 +58,22 @@ def _feedback_rollout(spec, params, x0, plan: Prediction, K, steps):
     return jnp.concatenate([xs, x_end[None]]), us
 
 
+def _hashable(value) -> bool:
+    try:
+        hash(value)
+    except TypeError:
+        return False
+    return True
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _tick_values(spec, params, states, delay: int):
+    """`tick_eta_w_max` at each of `states: (S, nx)`, one after another (`lax.map`: the program
+    of one SQP solve, far smaller to compile than a batched one, for the few states this takes);
+    compiled once per `spec`, `delay` and shapes."""
+    return jax.lax.map(lambda x: tick_eta_w_max(spec, params, x, delay), states)
+
+
 def tick_eta_w_max(spec, params, x0, delay: int):
     """`eta_w_max` of the smooth MPC's tube at a tick starting from the state `x0: (nx,)`
     (traceable; `inf` where the model is linear)."""
@@ -90,7 +107,11 @@ def largest_disturbance(problem: Problem, delay: int, states=None) -> Disturbanc
     states = checks.as_array("states", states, shape=(None, spec.nx))
     checks.finite("states", states)
     states = jnp.asarray(states, params.Q.dtype)
-    values = jax.jit(jax.vmap(lambda x: tick_eta_w_max(spec, params, x, delay)))(states)
+    # An unhashable spec (a list in a field) cannot key the compiled program: traced once here.
+    if _hashable(spec):
+        values = _tick_values(spec, params, states, delay)
+    else:
+        values = jax.jit(lambda p, xs: _tick_values.__wrapped__(spec, p, xs, delay))(params, states)
     values = np.asarray(values, np.float64)
     eta_w_max = float(np.min(values))
     mismatch = float(_value(problem.mismatch))

@@ -12,6 +12,7 @@ import jax
 import numpy as np
 
 from . import _checks as checks
+from ._trace_cache import traced_once
 from .dynamics import DiscreteModel
 
 
@@ -36,7 +37,14 @@ def linearize_trajectory(
 ) -> AffineModel:
     """Stage-wise affine models along `xs: (N, nx)`, `us: (N, nu)`; leaves have a leading `N`."""
     check_model_call(F, xs, us, "xs", "us", trajectory=True)
+    return _stage_models(F, xs, us, params)
+
+
+def _linearize_stages(F, xs, us, params) -> AffineModel:
     return jax.vmap(linearize, in_axes=(None, 0, 0, None))(F, xs, us, params)
+
+
+_stage_models = traced_once(_linearize_stages)
 
 
 def rollout(F: DiscreteModel, x0: jax.Array, us: jax.Array, params: Any) -> jax.Array:

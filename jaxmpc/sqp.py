@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._trace_cache import traced_once
 from .linearize import AffineModel, rollout
 from .mpc import (
     OCPSolution,
@@ -114,17 +115,28 @@ def lagrangian_hessian(spec: MPCSpec, params: MPCParams, ocp, plan: Prediction, 
     A_next = jnp.concatenate([A[1:], jnp.zeros_like(A[:1])])
     _, mu = jax.lax.scan(back, jnp.zeros((nx,), A.dtype), (A_next, grad_x), reverse=True)
 
-    def curvature(x, u, m):
-        xu = jnp.concatenate([x, u])
-        return jax.hessian(lambda v: m @ spec.model(v[:nx], v[nx:], params.model))(xu)
-
-    G = jax.vmap(curvature)(plan.xs[:-1], plan.us, mu)  # (N, nx + nu, nx + nu)
+    G = _stage_curvatures(spec.model, params.model, plan.xs[:-1], plan.us, mu)
     _, S = prediction_matrices(ocp.model, plan.xs[0])
     n = N * nu
     Sx = jnp.concatenate([jnp.zeros((1, nx, n), A.dtype), S.reshape(N, nx, n)[:-1]])
     M = jnp.concatenate([Sx, jnp.eye(n, dtype=A.dtype).reshape(N, nu, n)], axis=1)
     H = H_gn + jnp.einsum("kai,kab,kbj->ij", M, G, M)
     return 0.5 * (H + H.T)
+
+
+def _curvatures(model, model_params, xs, us, mu):
+    """`Hess_{x,u}(mu_{k+1}' f(x_k, u_k))`: `(N, nx + nu, nx + nu)` for `xs: (N, nx)`,
+    `us: (N, nu)`, `mu: (N, nx)`."""
+    nx = xs.shape[1]
+
+    def one(x, u, m):
+        xu = jnp.concatenate([x, u])
+        return jax.hessian(lambda v: m @ model(v[:nx], v[nx:], model_params))(xu)
+
+    return jax.vmap(one)(xs, us, mu)
+
+
+_stage_curvatures = traced_once(_curvatures)
 
 
 def newton_hessian(H_gn, H_exact, y_box):
@@ -297,7 +309,14 @@ def _iterate(spec, params, x0, x_tight, u_tight, terminal, guess, warm, t, model
         step=jnp.asarray(jnp.inf, dtype),
         status=jnp.int32(0),
     )
-    template = jax.eval_shape(iteration, start)
+    # The carry's types written out (integers int32, the rest the guess's dtype) rather than
+    # read from `jax.eval_shape(iteration, start)`: that traced the whole iteration a second time.
+    template = jax.tree.map(
+        lambda a: jax.ShapeDtypeStruct(
+            jnp.shape(a), jnp.int32 if jnp.issubdtype(jnp.result_type(a), jnp.integer) else dtype
+        ),
+        start,
+    )
     return jax.lax.while_loop(running, iteration, _like(start, template))
 
 

@@ -57,12 +57,13 @@ The methods (``method=``; the result of each is a `_contract.MethodResult`, turn
   ``H`` positive definite: the condensed OCP's is, ``R > 0``).
 * ``"admm"`` (:mod:`.admm`): OSQP-style ADMM of matrix-vector products, for large batches on a
   GPU.
-* ``"auto"`` (default): the rule of `select_method`, one problem at a time: the warm start's
-  own round, then on a CPU the kernel (elsewhere more rounds), then the interior point method,
-  each behind a ``lax.cond`` on the previous stage's acceptance. Under ``vmap`` (its own rule,
-  ``custom_vmap``): on a CPU one kernel call for the batch (over the kernel library's threads,
-  `jaxmpc.native.set_threads`), then the interior point method on the members it left
-  unaccepted only (:mod:`._rejected`); elsewhere the interior point method for every member.
+* ``"auto"`` (default): the rule of `select_method`, one problem at a time: on a CPU the
+  kernel (elsewhere the warm start's own round and more rounds), then the interior point
+  method, each behind a ``lax.cond`` on the previous stage's acceptance. Under ``vmap`` (its
+  own rule, ``custom_vmap``): on a CPU one kernel call for the batch (over the kernel
+  library's threads, `jaxmpc.native.set_threads`), then the interior point method on the
+  members it left unaccepted only (:mod:`._rejected`); elsewhere the interior point method
+  for every member.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -81,13 +82,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-import jaxmpc.solvers._acceptance as _acceptance
 import jaxmpc.solvers._active_set_iter as _active_set_iter
+import jaxmpc.solvers._empty as _empty
 import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._native_qp as _native_qp
 import jaxmpc.solvers._rejected as _rejected
 import jaxmpc.solvers._scaling as _scaling
 
+from .._trace_cache import traced_once
 from ._contract import QP, MethodResult, QPSolution, to_solution
 from .admm import ADMMOptions
 from .admm import solve as _solve_admm
@@ -203,10 +205,12 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
     """The rule of ``method="auto"`` for one problem, as the ordered list of stages it tries
     (each stage runs only where the ones before it were rejected by the acceptance test):
 
-    1. ``"warm_round"``: with a warm start, one active-set round on its active set;
-    2. on a CPU with the native kernels built (`jaxmpc.native.available`), and
-       ``n <= cold_max_n`` or a warm start: ``"native"``; elsewhere ``"active_set"`` (more
-       rounds, from the warm set or, cold and ``n <= cold_max_n``, from the equality rows);
+    1. on a CPU with the native kernels built (`jaxmpc.native.available`) and
+       ``n <= cold_max_n``: ``"native"``, warm start or not (the kernel's Cholesky
+       factorization is its convexity proof; a warm round before it cost more than it saved);
+    2. elsewhere, with a warm start, ``"warm_round"``: one active-set round on its active set,
+       then ``"active_set"`` (more rounds, from the warm set or, cold and ``n <=
+       cold_max_n``, from the equality rows);
     3. ``"ipm"``, the interior point method, which alone may report infeasibility.
 
     Under ``jax.vmap`` the rule is ``["native", "ipm"]`` on a CPU with the kernels (and
@@ -218,10 +222,10 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
     opts = ActiveSetOptions() if options is None else options
     n = jnp.shape(qp.g)[0]
     small = n <= opts.cold_max_n
-    stages = ["warm_round"] if warm_start is not None else []
     if _native_qp.usable(qp) and jax.default_backend() == "cpu" and small:
-        stages.append("native")
-    elif small or warm_start is not None:
+        return ["native", "ipm"]
+    stages = ["warm_round"] if warm_start is not None else []
+    if small or warm_start is not None:
         stages.append("active_set")
     return stages + ["ipm"]
 
@@ -285,44 +289,30 @@ def solve_qp(
         dtype = qp.g.dtype
         w = [jnp.asarray(v, dtype) for v in (warm_start.z, warm_start.y, warm_start.y_box)]
         warm = tuple(lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0)) for v in w)
-    if qp.g.shape[0] == 0:  # no variables (e.g. an OCP with nu = 0): no method to run
-        out = _solve_empty(data, tol)
-    elif method == "ipm":
-        out = _ipm.solve_method(data, warm, max_iter, tol)
-    elif method == "admm":
-        admm_warm = None if warm is None else (warm[0], jnp.concatenate(warm[1:]))
-        out = _solve_admm(data, admm_warm, max_iter, tol, options)
-    elif method == "native":
+    if method == "native":
         _check_native(qp)
-        out = _native_qp.solve(data, tol)
-    elif method == "active_set":
-        out = _solve_active_set(data, warm, tol, options or ActiveSetOptions())
-    else:
-        out = _solve_auto(data, warm, max_iter, tol, options or ActiveSetOptions())
-    return to_solution(qp, out)
+    return to_solution(qp, _run_method(method, options, max_iter, tol, data, warm))
 
 
-def _solve_empty(qp: QP, tol: float) -> MethodResult:
-    """A QP without variables (``n = 0``): ``z = ()`` is the only point; SOLVED where every
-    row's bounds hold ``0`` (the acceptance test), PRIMAL_INFEASIBLE with the ray of the
-    violated sides (checked), NUMERICAL_ERROR for a NaN bound."""
-    dtype = qp.g.dtype
-    z = jnp.zeros((0,), dtype)
-    zeros = jnp.zeros(qp.l.shape, dtype)
-    H, g, C, lo, hi = _acceptance.rows(qp)
-    verdict = _acceptance.accept(qp, z, zeros, tol, True)
-    ray = jnp.where(hi < 0, 1.0, jnp.where(lo > 0, -1.0, 0.0)).astype(dtype)
-    infeasible = _acceptance.primal_certificate(C, lo, hi, ray)
-    status = jnp.where(
-        verdict.ok,
-        QPStatus.SOLVED,
-        jnp.where(infeasible, QPStatus.PRIMAL_INFEASIBLE, QPStatus.NUMERICAL_ERROR),
-    ).astype(jnp.int32)
-    y = jnp.where(status == QPStatus.PRIMAL_INFEASIBLE, ray, zeros)
-    return MethodResult(
-        z, y, status, jnp.zeros((), jnp.int32), verdict.primal_residual,
-        verdict.dual_residual, (y < 0).astype(dtype), (y > 0).astype(dtype),
-    )  # fmt: skip
+def _dispatch(method, options, max_iter: int, tol: float, data: QP, warm) -> MethodResult:
+    """The chosen method on the validated, sanitized problem (no gradients)."""
+    if data.g.shape[0] == 0:  # no variables (e.g. an OCP with nu = 0): no method to run
+        return _empty.solve(data, tol)
+    if method == "ipm":
+        return _ipm.solve_method(data, warm, max_iter, tol)
+    if method == "admm":
+        admm_warm = None if warm is None else (warm[0], jnp.concatenate(warm[1:]))
+        return _solve_admm(data, admm_warm, max_iter, tol, options)
+    if method == "native":
+        return _native_qp.solve(data, tol)
+    if method == "active_set":
+        return _solve_active_set(data, warm, tol, options or ActiveSetOptions())
+    return _solve_auto(data, warm, max_iter, tol, options or ActiveSetOptions())
+
+
+# Traced once per method, settings and shapes (`jaxmpc._trace_cache`): a closed loop calls
+# the QP in several places, and under `vmap` every enclosing `while_loop` traces its body again.
+_run_method = traced_once(_dispatch, static_argnums=(0, 1, 2, 3))
 
 
 def _solve_active_set(qp: QP, warm, tol: float, opts: ActiveSetOptions) -> MethodResult:
@@ -372,12 +362,10 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     def before_ipm(qp, start):
         if not _native_qp.usable(qp) or not small:
             return rounds_path(qp, start)
-        if cold:
-            return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
-        # Warm: the warm start's own round first (most stop there); then, on a CPU, the kernel.
-        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
-        more = lambda qp, start: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
-        return then(first, lambda: lax.platform_dependent(qp, start, cpu=kernel, default=more))
+        # On a CPU the kernel, warm or cold: a warm round before it cost the warm solves of
+        # the bench loop about twice the kernel alone (a second factorization for the
+        # convexity proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
+        return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
 
     @jax.custom_batching.custom_vmap
     def run(qp, start):
