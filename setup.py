@@ -47,6 +47,11 @@ def _say(message: str) -> None:
 
 
 class BuildNative(build_ext):
+    def finalize_options(self):
+        super().finalize_options()
+        if self.parallel is None:  # the two builds (portable, v3) side by side: one per core
+            self.parallel = True
+
     def build_extensions(self):
         compiler = self.compiler.compiler_type  # "unix" (GCC/Clang), "msvc", "mingw32", ...
         if compiler == "msvc":

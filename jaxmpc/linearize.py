@@ -12,8 +12,8 @@ import jax
 import numpy as np
 
 from . import _checks as checks
-from ._trace_cache import traced_once
 from .dynamics import DiscreteModel
+from .tracing import traced_once
 
 
 class AffineModel(NamedTuple):

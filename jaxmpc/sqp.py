@@ -52,7 +52,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._trace_cache import traced_once
 from .linearize import AffineModel, rollout
 from .mpc import (
     OCPSolution,
@@ -71,6 +70,7 @@ from .solvers._lapack import cholesky
 from .solvers.lqr import RiccatiSolution
 from .solvers.qp import QPSolution
 from .spec import MPCParams, MPCSpec
+from .tracing import traced_once
 
 ARMIJO = 1e-4
 """The fraction of the predicted merit decrease a step must achieve."""

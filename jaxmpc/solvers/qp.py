@@ -89,7 +89,7 @@ import jaxmpc.solvers._native_qp as _native_qp
 import jaxmpc.solvers._rejected as _rejected
 import jaxmpc.solvers._scaling as _scaling
 
-from .._trace_cache import traced_once
+from ..tracing import traced_once
 from ._contract import QP, MethodResult, QPSolution, to_solution
 from .admm import ADMMOptions
 from .admm import solve as _solve_admm
@@ -310,7 +310,7 @@ def _dispatch(method, options, max_iter: int, tol: float, data: QP, warm) -> Met
     return _solve_auto(data, warm, max_iter, tol, options or ActiveSetOptions())
 
 
-# Traced once per method, settings and shapes (`jaxmpc._trace_cache`): a closed loop calls
+# Traced once per method, settings and shapes (`jaxmpc.tracing`): a closed loop calls
 # the QP in several places, and under `vmap` every enclosing `while_loop` traces its body again.
 _run_method = traced_once(_dispatch, static_argnums=(0, 1, 2, 3))
 

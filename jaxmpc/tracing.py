@@ -6,8 +6,8 @@ controller built on one `MPCSpec`. Tracing `jax.hessian` of an RK4 model is abou
 Python each time. Wrapped in `jax.jit` (the model function static), the jaxpr of the first call
 is reused by every later call with the same abstract arguments, inside any `jit`, `vmap`,
 `jvp` or `grad`; XLA inlines the nested call, so the compiled program and its numbers are the
-same as without the wrapper. This is the one place the library jits inside (`../shared`
-style: jit at the edges), for tracing time only.
+same as without the wrapper. These are the only jits inside the library (its style is jit at
+the edges): they change tracing time only. A user's own model helpers can use it the same way.
 
 Arguments that are not arrays (a pytree leaf `jax.jit` cannot take: an object captured in a
 user's model parameters) skip the cache: the function then runs as written.
