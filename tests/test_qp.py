@@ -391,3 +391,24 @@ def test_warm_path_vmap_and_grad(ocp_case):
     h = 1e-6
     fd = (f(qp2.g + h * v, cold) - f(qp2.g - h * v, cold)) / (2 * h)
     assert abs(jnp.vdot(g_warm, v) - fd) <= 1e-5 * max(1.0, abs(fd))
+
+
+def test_select_method_states_the_rule(native):
+    """On a CPU with the kernels: the kernel first, cold or warm in float64; a warm start's
+    own round before it in float32 (the arm's float32 SQP needs it,
+    `test_controllers.py::test_float32_closed_loop_runs_in_float32`); without the kernels the
+    JAX rounds. The dtype and shapes decide, never values."""
+    from jaxmpc.solvers import select_method
+
+    d = dict(H=np.eye(2), g=-np.ones(2), C=np.ones((1, 2)), l=np.array([-np.inf]),
+             u=np.ones(1), lb=-np.ones(2), ub=np.ones(2))  # fmt: skip
+    q64, q32 = to_qp(d), to_qp(d, dtype=jnp.float32)
+    warm = solve_qp(q64)
+    kernel = native == "native"
+    assert select_method(q64) == (["native", "ipm"] if kernel else ["active_set", "ipm"])
+    assert select_method(q64, warm) == (
+        ["native", "ipm"] if kernel else ["warm_round", "active_set", "ipm"]
+    )
+    assert select_method(q32, warm) == (
+        ["warm_round", "native", "ipm"] if kernel else ["warm_round", "active_set", "ipm"]
+    )

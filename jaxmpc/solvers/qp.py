@@ -201,13 +201,19 @@ def _check_native(qp: QP):
         raise ValueError("method='native': the kernel runs on the CPU only; use method='auto'")
 
 
+def _warm_round_first(qp: QP, warm: bool) -> bool:
+    """Whether ``"auto"`` tries a warm start's round before the CPU kernel (below float64)."""
+    return warm and jnp.finfo(qp.g.dtype).bits < 64
+
+
 def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) -> list[str]:
     """The rule of ``method="auto"`` for one problem, as the ordered list of stages it tries
     (each stage runs only where the ones before it were rejected by the acceptance test):
 
     1. on a CPU with the native kernels built (`jaxmpc.native.available`) and
-       ``n <= cold_max_n``: ``"native"``, warm start or not (the kernel's Cholesky
-       factorization is its convexity proof; a warm round before it cost more than it saved);
+       ``n <= cold_max_n``: ``"native"``, warm start or not in float64 (the kernel's Cholesky
+       factorization is its convexity proof; a warm round before it cost more than it saved),
+       after the warm round (below) in float32;
     2. elsewhere, with a warm start, ``"warm_round"``: one active-set round on its active set,
        then ``"active_set"`` (more rounds, from the warm set or, cold and ``n <=
        cold_max_n``, from the equality rows);
@@ -223,7 +229,8 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
     n = jnp.shape(qp.g)[0]
     small = n <= opts.cold_max_n
     if _native_qp.usable(qp) and jax.default_backend() == "cpu" and small:
-        return ["native", "ipm"]
+        first = ["warm_round"] if _warm_round_first(qp, warm_start is not None) else []
+        return first + ["native", "ipm"]
     stages = ["warm_round"] if warm_start is not None else []
     if small or warm_start is not None:
         stages.append("active_set")
@@ -362,10 +369,16 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     def before_ipm(qp, start):
         if not _native_qp.usable(qp) or not small:
             return rounds_path(qp, start)
-        # On a CPU the kernel, warm or cold: a warm round before it cost the warm solves of
-        # the bench loop about twice the kernel alone (a second factorization for the
-        # convexity proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
-        return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
+        if cold or not _warm_round_first(qp, True):
+            # On a CPU the kernel: in float64 a warm round before it cost the bench loop's
+            # warm solves about twice the kernel alone (a second factorization for the
+            # convexity proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
+            return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
+        # float32, warm: the round first (on the kernel's rougher float32 answers the arm's SQP
+        # missed its step tolerance), then on a CPU the kernel.
+        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
+        more = lambda qp, start: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
+        return then(first, lambda: lax.platform_dependent(qp, start, cpu=kernel, default=more))
 
     @jax.custom_batching.custom_vmap
     def run(qp, start):
