@@ -6,11 +6,13 @@ controller built on one `MPCSpec`. Tracing `jax.hessian` of an RK4 model is abou
 Python each time. Wrapped in `jax.jit` (the model function static), the jaxpr of the first call
 is reused by every later call with the same abstract arguments, inside any `jit`, `vmap`,
 `jvp` or `grad`; XLA inlines the nested call, so the compiled program and its numbers are the
-same as without the wrapper. These are the only jits inside the library (its style is jit at
-the edges): they change tracing time only. A user's own model helpers can use it the same way.
+same as without the wrapper. Apart from entry points (`largest_disturbance`, `tune`), these are
+the library's only jits (its style is jit at the edges), and they change tracing time only.
 
-Arguments that are not arrays (a pytree leaf `jax.jit` cannot take: an object captured in a
-user's model parameters) skip the cache: the function then runs as written.
+Only calls whose other arguments are all JAX arrays (tracers included: every call inside a
+jitted closed loop) take the cache; with a NumPy array, a Python number or any other leaf (an
+object in a user's model parameters) the function runs as written, so a model that reads such
+values in Python keeps working outside `jit`.
 """
 
 from __future__ import annotations
@@ -18,9 +20,6 @@ from __future__ import annotations
 import functools
 
 import jax
-import numpy as np
-
-_ARRAY_LIKE = (jax.Array, np.ndarray, np.generic, float, int, bool, complex)
 
 
 def traced_once(function, static_argnums: tuple[int, ...] = (0,)):
@@ -32,7 +31,7 @@ def traced_once(function, static_argnums: tuple[int, ...] = (0,)):
     def call(*args):
         dynamic = [a for i, a in enumerate(args) if i not in static_argnums]
         leaves = jax.tree.leaves(dynamic)
-        if all(isinstance(leaf, _ARRAY_LIKE) for leaf in leaves):
+        if all(isinstance(leaf, jax.Array) for leaf in leaves):
             return jitted(*args)
         return function(*args)
 

@@ -83,14 +83,20 @@ def test_the_cache_changes_no_number():
     assert np.max(np.abs(np.asarray(plain))) > 1e-3
 
 
-def test_non_array_arguments_skip_the_cache():
+def test_only_jax_arrays_take_the_cache():
+    traced = []
+
     def f(scale, x, extra):
+        traced.append(isinstance(x, jax.core.Tracer))
         return scale * x if extra.get("double") is None else 2 * scale * x
 
     g = traced_once(f, static_argnums=())
-    # A leaf that is no array (a string) cannot enter jax.jit: the function runs as written.
-    assert float(g(3.0, jnp.ones(()), {"double": "yes"})) == 6.0
+    assert float(g(jnp.asarray(3.0), jnp.ones(()), {})) == 3.0  # jitted: traced
+    # A string leaf, a Python number, a NumPy array: run as written, on the values.
+    assert float(g(jnp.asarray(3.0), jnp.ones(()), {"double": "yes"})) == 6.0
     assert float(g(3.0, jnp.ones(()), {})) == 3.0
+    assert float(g(jnp.asarray(3.0), np.ones(()), {})) == 3.0
+    assert traced == [True, False, False, False]
 
 
 def test_largest_disturbance_traces_once():
