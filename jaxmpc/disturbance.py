@@ -30,6 +30,7 @@ from .ocp import Prediction
 from .problem import Problem, _value
 from .spec import check_delay
 from .sqp import solve_nonlinear_ocp
+from .tracing import _hashable
 from .tube import closed_loop_curvature, robust_tube
 
 
@@ -56,14 +57,6 @@ def _feedback_rollout(spec, params, x0, plan: Prediction, K, steps):
 
     x_end, (xs, us) = jax.lax.scan(body, x0, jnp.arange(steps))
     return jnp.concatenate([xs, x_end[None]]), us
-
-
-def _hashable(value) -> bool:
-    try:
-        hash(value)
-    except TypeError:
-        return False
-    return True
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3))

@@ -12,7 +12,8 @@ the library's only jits (its style is jit at the edges), and they change tracing
 Only calls whose other arguments are all JAX arrays (tracers included: every call inside a
 jitted closed loop) take the cache; with a NumPy array, a Python number or any other leaf (an
 object in a user's model parameters) the function runs as written, so a model that reads such
-values in Python keeps working outside `jit`.
+values in Python keeps working outside `jit`. An unhashable static argument (a model that is
+an object with `__eq__` but no `__hash__`) cannot key the cache either: run as written.
 """
 
 from __future__ import annotations
@@ -20,6 +21,14 @@ from __future__ import annotations
 import functools
 
 import jax
+
+
+def _hashable(value) -> bool:
+    try:
+        hash(value)
+    except TypeError:
+        return False
+    return True
 
 
 def traced_once(function, static_argnums: tuple[int, ...] = (0,)):
@@ -31,7 +40,8 @@ def traced_once(function, static_argnums: tuple[int, ...] = (0,)):
     def call(*args):
         dynamic = [a for i, a in enumerate(args) if i not in static_argnums]
         leaves = jax.tree.leaves(dynamic)
-        if all(isinstance(leaf, jax.Array) for leaf in leaves):
+        static = tuple(args[i] for i in static_argnums)
+        if _hashable(static) and all(isinstance(leaf, jax.Array) for leaf in leaves):
             return jitted(*args)
         return function(*args)
 

@@ -99,6 +99,23 @@ def test_only_jax_arrays_take_the_cache():
     assert traced == [True, False, False, False]
 
 
+def test_an_unhashable_model_runs_as_written():
+    class Model:  # a callable with __eq__ and no __hash__ (a plain dataclass, say)
+        __hash__ = None
+
+        def __eq__(self, other):
+            return isinstance(other, Model)
+
+        def __call__(self, x, u, p):
+            return jnp.stack([x[1], -jnp.sin(x[0]) + u[0]])
+
+    model = Model()
+    xs, us = jnp.array([[0.1, 0.0], [0.2, 0.1]]), jnp.array([[0.0], [0.3]])
+    lin = jax.jit(lambda xs, us: jaxmpc.linearize_trajectory(model, xs, us, None))(xs, us)
+    np.testing.assert_allclose(lin.A[1], [[0.0, 1.0], [-np.cos(0.2), 0.0]], atol=1e-15)
+    np.testing.assert_allclose(lin.B[1], [[0.0], [1.0]], atol=1e-15)
+
+
 def test_largest_disturbance_traces_once():
     problem = _problem()
     first = jaxmpc.largest_disturbance(problem, 2)
