@@ -8,7 +8,9 @@ relative to the ideal MPC's, the named statuses) plus the largest disturbance th
 (`disturbance.largest_disturbance`); with `plot=path` it also writes `jaxmpc.plot_run`'s
 figure of the three runs. Each controller's closed loop is compiled once (`loops`) and reused
 for other disturbance levels (only `params` change). `print_rows` prints one JSON line per
-controller, which the tests read back, and `print_table` the Markdown table.
+controller, which the tests read back, and `print_table` the Markdown table. `run_levels`
+is the whole comparison the nonlinear examples print: the bound, then one disturbance below it
+and one above.
 """
 
 import json
@@ -100,3 +102,28 @@ def print_rows(title, eta_1, results, bound) -> None:
             }
         )
     )
+
+
+def run_levels(title, problem, plant, x0, steps, delay, plot_folder=None, **plot_options):
+    """The comparison at `0.3 eta_1_max` (the tube covers it) and `3 eta_w_max` (it cannot):
+    prints the bound's JSON line, then each level's rows (`print_rows`) and table; returns the
+    compiled loops (`loops`). `plot_folder`: `plot_run`'s figures there, one per level."""
+    bound = largest_disturbance(problem, delay)
+    compiled = loops(problem, plant, x0, delay)
+    print(json.dumps({"eta_w_max": bound.eta_w_max, "eta_1_max": bound.eta_1_max}))
+    for level, eta_1 in enumerate((0.3 * bound.eta_1_max, 3.0 * bound.eta_w_max)):
+        results, bound_at = compare(
+            problem,
+            plant,
+            x0,
+            steps,
+            delay,
+            eta_1,
+            compiled=compiled,
+            bound=bound,
+            plot=plot_path(plot_folder, title, level),
+            **plot_options,
+        )
+        print_rows(title, eta_1, results, bound_at)
+        print_table(results)
+    return compiled

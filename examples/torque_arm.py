@@ -20,7 +20,6 @@ disturbance below it and at one above it.
 """
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -32,9 +31,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import compare, loops, plot_path, print_rows, print_table  # noqa: E402
+from _common import run_levels  # noqa: E402
 
-from jaxmpc.disturbance import largest_disturbance  # noqa: E402
 from jaxmpc.dynamics import rk4  # noqa: E402
 from jaxmpc.plant import Plant, additive_plant  # noqa: E402
 from jaxmpc.problem import setup  # noqa: E402
@@ -104,25 +102,17 @@ def main(argv=None):
     horizon, steps, samples = (8, 30, 2_000) if args.quick else (20, 80, 20_000)
     problem = make_problem(horizon, samples)
     print(f"terminal: {problem.terminal}; bounds {problem.label}")
-    bound = largest_disturbance(problem, DELAY)
-    compiled = loops(problem, plant(), X0, DELAY)
-    print(json.dumps({"eta_w_max": bound.eta_w_max, "eta_1_max": bound.eta_1_max}))
-    for level, eta_1 in enumerate((0.3 * bound.eta_1_max, 3.0 * bound.eta_w_max)):
-        results, bound_at = compare(
-            problem,
-            plant(),
-            X0,
-            steps,
-            DELAY,
-            eta_1,
-            compiled=compiled,
-            bound=bound,
-            plot=plot_path(args.plot, "torque_arm", level),
-            state_names=["q1", "q2", "dq1", "dq2"],
-            input_names=["tau1", "tau2"],
-        )
-        print_rows("torque_arm", eta_1, results, bound_at)
-        print_table(results)
+    compiled = run_levels(
+        "torque_arm",
+        problem,
+        plant(),
+        X0,
+        steps,
+        DELAY,
+        args.plot,
+        state_names=["q1", "q2", "dq1", "dq2"],
+        input_names=["tau1", "tau2"],
+    )
     return problem, compiled
 
 

@@ -18,7 +18,6 @@ mismatch is estimated) plus an additive disturbance.
 """
 
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -31,9 +30,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import compare, loops, plot_path, print_rows, print_table  # noqa: E402
+from _common import run_levels  # noqa: E402
 
-from jaxmpc.disturbance import largest_disturbance  # noqa: E402
 from jaxmpc.dynamics import rk4  # noqa: E402
 from jaxmpc.plant import Plant, additive_plant  # noqa: E402
 from jaxmpc.problem import setup  # noqa: E402
@@ -85,25 +83,17 @@ def main(argv=None):
     problem = make_problem(horizon, samples)
     mismatch = float(np.asarray(problem.mismatch.value))
     print(f"terminal: {problem.terminal}; bounds {problem.label}; mismatch {mismatch:.3g}")
-    bound = largest_disturbance(problem, DELAY)
-    compiled = loops(problem, plant(), X0, DELAY)
-    print(json.dumps({"eta_w_max": bound.eta_w_max, "eta_1_max": bound.eta_1_max}))
-    for level, eta_1 in enumerate((0.3 * bound.eta_1_max, 3.0 * bound.eta_w_max)):
-        results, bound_at = compare(
-            problem,
-            plant(),
-            X0,
-            steps,
-            DELAY,
-            eta_1,
-            compiled=compiled,
-            bound=bound,
-            plot=plot_path(args.plot, "unicycle", level),
-            state_names=["px", "py", "heading"],
-            input_names=["v", "omega"],
-        )
-        print_rows("unicycle", eta_1, results, bound_at)
-        print_table(results)
+    compiled = run_levels(
+        "unicycle",
+        problem,
+        plant(),
+        X0,
+        steps,
+        DELAY,
+        args.plot,
+        state_names=["px", "py", "heading"],
+        input_names=["v", "omega"],
+    )
     return problem, compiled
 
 
