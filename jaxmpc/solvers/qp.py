@@ -369,7 +369,7 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
     def before_ipm(qp, start):
         if not _native_qp.usable(qp) or not small:
             return rounds_path(qp, start)
-        if cold or not _warm_round_first(qp, True):
+        if not _warm_round_first(qp, not cold):
             # On a CPU the kernel: in float64 a warm round before it cost the bench loop's
             # warm solves about twice the kernel alone (a second factorization for the
             # convexity proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
