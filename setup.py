@@ -75,21 +75,24 @@ class BuildNative(build_ext):
                 ext.extra_compile_args.append(f"-march={march}")
             ext.extra_link_args = list(link)
             ext.depends = list(HEADERS)
+        self._failed = {}  # extension name -> error; the builds may run in parallel
         super().build_extensions()
+        portable = [e for e in self._failed if not e.endswith("_v3")]
+        if portable:  # said once both builds are done, whichever failed first
+            error = self._failed[portable[0]]
+            _say(
+                f"the C++ kernels failed to build ({type(error).__name__}: {error}); jaxmpc "
+                "installs without them and runs on its pure-JAX path (jaxmpc.native.status())"
+            )
+        elif self._failed:
+            error = next(iter(self._failed.values()))
+            _say(f"the x86-64-v3 build failed ({error}); the portable build serves alone")
 
     def build_extension(self, ext):
         try:
             super().build_extension(ext)
         except Exception as error:  # noqa: BLE001 - the extension is optional
-            if ext.name.endswith("_v3"):
-                if not getattr(self, "_portable_failed", False):
-                    _say(f"the x86-64-v3 build failed ({error}); the portable build serves alone")
-                return
-            self._portable_failed = True
-            _say(
-                f"the C++ kernels failed to build ({type(error).__name__}: {error}); jaxmpc "
-                "installs without them and runs on its pure-JAX path (jaxmpc.native.status())"
-            )
+            self._failed[ext.name] = error
 
 
 kernels = [
