@@ -46,6 +46,7 @@ from .bounds import total_disturbance as total_disturbance
 # tube
 from .disturbance import DisturbanceBound as DisturbanceBound
 from .disturbance import largest_disturbance as largest_disturbance
+from .disturbance import DisturbanceWarning as DisturbanceWarning
 from .tube import Tube as Tube
 from .tube import robust_tube as robust_tube
 from .tube import closed_loop_curvature as closed_loop_curvature
@@ -97,6 +98,7 @@ from .plant import additive_plant as additive_plant
 from .simulate import Trajectory as Trajectory
 from .simulate import sample_disturbance as sample_disturbance
 from .simulate import simulate as simulate
+from .progress import compile_progress as compile_progress
 
 # the paper's arm and its tasks (the edge)
 from .arm import arm_setup as arm_setup
@@ -134,6 +136,7 @@ __all__ = [
     # tube
     "DisturbanceBound",
     "largest_disturbance",
+    "DisturbanceWarning",
     "Tube",
     "robust_tube",
     "closed_loop_curvature",
@@ -180,6 +183,7 @@ __all__ = [
     "Trajectory",
     "sample_disturbance",
     "simulate",
+    "compile_progress",
     # the paper's arm
     "arm_setup",
     "reaching_task",

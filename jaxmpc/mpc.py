@@ -54,7 +54,8 @@ OCPStatus = StatusCode(
     module=__name__,
 )
 """The OCP's status codes (an `IntEnum` over `solvers.status.CODES`; `OCPStatus(s).remedy`):
-the QP's under their names, plus SQP_NOT_CONVERGED, TERMINAL_FAILED and TUBE_UNSETTLED."""
+the QP's under their names, plus SQP_NOT_CONVERGED, TERMINAL_FAILED, TUBE_UNSETTLED and
+TIGHTENING_EMPTY."""
 OCPStatus.__doc__ = """The QP's statuses under their names (`solvers.status.QPStatus`) plus
 the SQP's and the tube's own; one vocabulary with remedies (`solvers.status.CODES`;
 `OCPStatus(s).remedy`). `QP_MAX_ITER`, `INFEASIBLE` and `UNBOUNDED` are the older names of

@@ -49,7 +49,7 @@ from .bounds import (
     mismatch_bound,
     probe_linear_rows,
 )
-from .spec import MPCParams, MPCSpec
+from .spec import MPCParams, MPCSpec, check_delay
 from .terminal import TERMINALS, choose_terminal
 
 
@@ -58,7 +58,8 @@ class Problem(NamedTuple):
     taken (`terminal.TERMINALS`); `eta_1`: the disturbance bound; `mismatch`, `eta_H`,
     `curvature`: the bounds used (floats or `(3,)`; `EstimatedBound` where sampled); `label`:
     `"estimated"` if any bound was sampled, else `"given"`; `u_safe: (nu,)`; `box`: the box
-    the bounds hold on."""
+    the bounds hold on; `bound`: the `disturbance.DisturbanceBound` `setup` estimated where it
+    was given a `delay` (else `None`), which `with_disturbance` checks `eta_1` against."""
 
     spec: MPCSpec
     params: MPCParams
@@ -70,6 +71,7 @@ class Problem(NamedTuple):
     label: str
     u_safe: np.ndarray
     box: Box
+    bound: Any = None
 
 
 def setup(
@@ -100,12 +102,20 @@ def setup(
     dtype=jnp.float64,
     bound_samples: int = 20_000,
     seed: int = 0,
+    delay: int | None = None,
+    x0=None,
+    strict: bool = False,
     **spec_options,
 ) -> Problem:
     """The MPC problem of `model` (module docstring). `spec_options` go to `MPCSpec`
     (`qp_iterations`, `qp_method`, `sqp_iterations`, ...). `terminal` is one of
     `terminal.TERMINALS` or an `MPCSpec.lqr` function of your own. Float64 needs
     `jax_enable_x64`.
+
+    With `delay` (the smooth MPC's, samples), `setup` also estimates the largest disturbance
+    its tube covers from the closed loop's start `x0: (nx,)` (`disturbance.largest_disturbance`,
+    one SQP program compiled; `Problem.bound`) and warns (`disturbance.DisturbanceWarning`),
+    or raises `ValueError` where `strict`, when `eta_1` is above it.
 
     Examples:
         A linear model: its curvature bounds are exactly zero, so they are given, not sampled.
@@ -125,6 +135,14 @@ def setup(
     bounds += [_vector(n, v) for n, v in (("u_lower", u_lower), ("u_upper", u_upper))]
     nx, nu = bounds[0].shape[0], bounds[2].shape[0]
     check_problem(bounds, Q, R, horizon, delta, eta_1, bound_samples, seed, nx, nu)
+    if not isinstance(strict, bool):
+        raise TypeError(f"strict: expected a bool, got {strict!r}")
+    if x0 is not None and delay is None:
+        raise ValueError("x0: given without delay; pass delay= to estimate the bound from x0")
+    if delay is not None:
+        check_delay(delay, horizon)
+    if x0 is not None:
+        checks.finite("x0", checks.as_array("x0", x0, shape=(nx,)))
     x_ref = _reference("x_ref", x_ref, nx)
     u_safe = _safe_input(u_safe, bounds, nu)
     u_ref = _reference("u_ref", u_safe if u_ref is None else u_ref, nu)
@@ -170,7 +188,15 @@ def setup(
     )
     values = (eta_1 + mismatch_v, eta_H_v, curvature_v)
     params = _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype)
-    return Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
+    problem = Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
+    if delay is None:
+        return problem
+    # Here, not at the top: `disturbance` builds on `Problem`.
+    from .disturbance import check_disturbance, largest_disturbance
+
+    problem = problem._replace(bound=largest_disturbance(problem, delay, x0=x0))
+    check_disturbance(float(eta_1), problem.bound, strict)
+    return problem
 
 
 def _linear_rows(rows, model, plant_model, mp, box, nx: int, seed: int) -> dict:
@@ -212,9 +238,13 @@ def _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype) -> MPCParams:
     return MPCParams(**fields)
 
 
-def with_disturbance(problem: Problem, eta_1: float) -> Problem:
-    """`problem` with the disturbance bound `eta_1` (`eta_w = eta_1 + mismatch`)."""
+def with_disturbance(problem: Problem, eta_1: float, strict: bool = False) -> Problem:
+    """`problem` with the disturbance bound `eta_1` (`eta_w = eta_1 + mismatch`); warns (or
+    raises where `strict`) when `eta_1` is above `problem.bound` (`setup`'s `delay`)."""
     checks.scalar("eta_1", eta_1, 0.0)
+    from .disturbance import check_disturbance  # `disturbance` builds on `Problem`
+
+    check_disturbance(float(eta_1), problem.bound, strict)
     eta_w = jnp.asarray(eta_1 + _value(problem.mismatch), problem.params.eta_w.dtype)
     return problem._replace(params=problem.params._replace(eta_w=eta_w), eta_1=float(eta_1))
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from . import _checks as checks
 from .control.base import Controller, StepFault, StepInfo
 from .plant import Plant
+from .progress import sample_callback
 
 DISTURBANCES = ("uniform_ball", "sphere", "constant", "bang_bang", "zero")
 
@@ -107,8 +108,13 @@ def simulate(
     params,
     plant_params: Any = None,
     faults: Faults | None = None,
+    progress=None,
 ) -> Trajectory:
     """Run `disturbances.shape[0]` samples of the closed loop from `x0`.
+
+    `progress`: `None`, an int `k` (a line `sample t/T` on stderr every `k` samples, through
+    `jax.debug.callback`: it works under `jit`) or a callable `(t, T)` called every sample
+    (`jaxmpc.progress.sample_callback`; `jaxmpc.compile_progress` reports the compile).
 
     `faults` (optional, a `Faults` of length `T`) injects faults: disturbances are scaled,
     measurements replaced by NaN, and `StepFault(overrun, measurement_missing)` is passed to
@@ -157,9 +163,13 @@ def simulate(
     if faults is not None:
         check_faults(faults, disturbances.shape[0])
 
+    tick = sample_callback(progress, disturbances.shape[0])
+
     def body(carry, inputs):
         plant_state, ctrl_state = carry
-        w, fault = inputs
+        w, fault, t = inputs
+        if tick is not None:
+            tick(t)
         x = plant.measure(plant_state, plant_params)
         if fault is None:
             u, ctrl_state, info = controller.step(ctrl_state, x, params)
@@ -172,5 +182,6 @@ def simulate(
         return (plant_state, ctrl_state), (plant.measure(plant_state, plant_params), u, w, info)
 
     init = (plant.init(x0, plant_params), controller.init(x0, params))
-    _, (xs, us, ws, info) = jax.lax.scan(body, init, (disturbances, faults))
+    samples = jnp.arange(disturbances.shape[0])
+    _, (xs, us, ws, info) = jax.lax.scan(body, init, (disturbances, faults, samples))
     return Trajectory(jnp.concatenate([x0[None], xs]), us, ws, info)

@@ -265,10 +265,23 @@ def solve_nonlinear_ocp(
     ocp, _ = build_ocp(spec, params, x0, plan, t, x_tight, u_tight, placeholder, terminal)
     status = jnp.where(last.status != 0, last.status, OCPStatus.SOLVED)
     status = jnp.where(
-        (status == 0) & (last.step > spec.sqp_tol), OCPStatus.SQP_NOT_CONVERGED, status
+        (status == 0) & (last.step > step_tolerance(spec, params, dtype)),
+        OCPStatus.SQP_NOT_CONVERGED,
+        status,
     )
     status = jnp.where(terminal.status != 0, OCPStatus.TERMINAL_FAILED, status).astype(jnp.int32)
     return OCPSolution(plan, last.qp, terminal, status, last.k, cost(ocp, plan))
+
+
+def step_tolerance(spec, params, dtype) -> jax.Array:
+    """The SQP's step tolerance: `spec.sqp_tol`, floored at `sqrt(eps) max(1, max |u
+    bound|)` of `dtype`. Near a minimizer the objective is flat to second order, so rounding
+    at `eps` of it moves the minimizer by about `sqrt(eps)`: steps below that are noise (float32:
+    3.5e-4 per unit of input; float64: 1.5e-8, below the default 1e-7 for bounds up to 6.7)."""
+    bounds = jnp.abs(jnp.concatenate([params.u_lower, params.u_upper]).astype(dtype))
+    scale = jnp.maximum(1.0, jnp.max(jnp.where(jnp.isfinite(bounds), bounds, 0.0)))
+    floor = float(np.sqrt(np.finfo(dtype).eps))
+    return jnp.maximum(jnp.asarray(spec.sqp_tol, dtype), floor * scale)
 
 
 def _iterate(spec, params, x0, x_tight, u_tight, terminal, guess, warm, t, model) -> Iterate:
@@ -322,7 +335,8 @@ def _iterate(spec, params, x0, x_tight, u_tight, terminal, guess, warm, t, model
         return _like(new, it)
 
     def running(ops, it: Iterate):
-        going = (it.k < spec.sqp_iterations) & (it.step > spec.sqp_tol) & (it.status == 0)
+        tol = step_tolerance(spec, ops[0], dtype)  # from the operands: no closed-over tracer
+        going = (it.k < spec.sqp_iterations) & (it.step > tol) & (it.status == 0)
         return (it.k == 0) | going
 
     start = Iterate(

@@ -15,9 +15,12 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
+from jaxmpc.disturbance import DisturbanceWarning, largest_disturbance
 from jaxmpc.mpc import OCPStatus
+from jaxmpc.problem import with_disturbance
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 pytestmark = pytest.mark.slow
@@ -128,3 +131,112 @@ def test_mjcf_arm(mjcf):
     # The example's report: jaxmpc.summary's table and jaxmpc.plot_run's figure.
     assert "| smooth | " in text and "SOLVED: 12" in text
     assert (figures / "mjcf_arm_0.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# The cart-pole and the quadrotor: the smooth MPC's closed loop alone (the acceptance is about
+# its tube), at 0.5 and 0.9 times the bound estimated from the start, over 20 seeds.
+OWN_PLANTS = ("cart_pole", "quadrotor")
+SEEDS = 20
+
+
+@pytest.fixture(
+    scope="module",
+    params=[pytest.param(n, marks=pytest.mark.xdist_group(f"example-{n}")) for n in OWN_PLANTS],
+)
+def own_plant(request):
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        module = importlib.import_module(request.param)
+        common = importlib.import_module("_common")
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    horizon, steps, samples = module.QUICK
+    problem = module.make_problem(horizon, samples)
+    bound = largest_disturbance(problem, module.DELAY, x0=module.X0)
+    compiled = common.loops(problem, module.plant(), module.X0, module.DELAY, ("smooth",))
+    return module, common, problem._replace(bound=bound), compiled, steps
+
+
+@pytest.mark.parametrize("factor", [0.5, 0.9])
+def test_below_the_bound_every_solve_settles(own_plant, factor):
+    module, common, problem, compiled, steps = own_plant
+    bound = problem.bound
+    assert 0 < bound.eta_1_max < np.inf and bound.states.shape[1] == problem.spec.nx
+    np.testing.assert_array_equal(bound.states[0], module.X0)
+    assert "x0's first tube" in bound.covered
+    sweep = common.seed_sweep(problem, compiled, factor * bound.eta_1_max, steps, SEEDS)
+    solves = SEEDS * (steps // module.DELAY)
+    assert sweep["statuses"] == {int(OCPStatus.SOLVED): solves}
+    assert sweep["unsettled_seeds"] == 0
+    assert sweep["max_state_violation"] == 0.0 and sweep["max_input_violation"] == 0.0
+
+
+def test_above_the_bound_warns_and_strict_raises(own_plant):
+    _, _, problem, _, _ = own_plant
+    eta_1_max = problem.bound.eta_1_max
+    with pytest.warns(DisturbanceWarning, match="TUBE_UNSETTLED"):
+        with_disturbance(problem, 2.0 * eta_1_max)
+    with pytest.raises(ValueError, match="eta_1_max"):
+        with_disturbance(problem, 2.0 * eta_1_max, strict=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with_disturbance(problem, 0.9 * eta_1_max, strict=True)
+
+
+@pytest.mark.xdist_group("example-cart_pole")
+def test_float32_sqp_converges_where_float64_does():
+    """OCP 1 of the cart-pole from its start and four other states, in float32 and float64:
+    the same status in both, SOLVED from the four the pole can be caught from (the SQP's step
+    tolerance floored at float32's resolution, `sqp.step_tolerance`), PRIMAL_INFEASIBLE from
+    the fifth (0.25 rad); the float32 plans within 1e-2 N of the float64 ones."""
+    from jaxmpc.mpc import cold_guess
+    from jaxmpc.sqp import solve_nonlinear_ocp
+
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        module = importlib.import_module("cart_pole")
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    starts = np.array(
+        [module.X0, [0, 0.15, 0, 0], [0.1, 0.2, 0, 0], [0.05, 0.1, -0.2, 0.3], [0, 0.25, 0, 0]]
+    )
+    expected = [int(OCPStatus.SOLVED)] * 4 + [int(OCPStatus.PRIMAL_INFEASIBLE)]
+    plans = {}
+    for dtype in (jnp.float32, jnp.float64):
+        problem = module.make_problem(module.QUICK[0], 500, dtype=dtype)
+        spec = problem.spec
+        solve = jax.jit(lambda p, x, s=spec: solve_nonlinear_ocp(s, p, x, cold_guess(s, p, x), 0))
+        sols = [solve(problem.params, jnp.asarray(x, dtype)) for x in starts]
+        assert [int(s.status) for s in sols] == expected, dtype
+        plans[dtype] = np.array([np.asarray(s.plan.us, np.float64) for s in sols[:4]])
+    np.testing.assert_allclose(plans[jnp.float32], plans[jnp.float64], atol=1e-2)
+
+
+def test_summary_and_plot_run_on_own_plant(own_plant, tmp_path):
+    """`jaxmpc.summary` and `jaxmpc.plot_run` on the cart-pole's and the quadrotor's smooth
+    closed loop (at 0.5 times the bound, seed 0): the row's statuses and violations are the
+    trajectory's own (counted here from `StepInfo`), the figure has a panel per state and
+    input, the tube radius and the solves, with the tube's band drawn."""
+    import jaxmpc
+
+    module, common, problem, compiled, steps = own_plant
+    eta_1 = 0.5 * problem.bound.eta_1_max
+    p = with_disturbance(problem, eta_1)
+    ws = jaxmpc.sample_disturbance(jax.random.key(0), "sphere", eta_1, steps, p.spec.nx)
+    traj = compiled["smooth"](p.params, ws)
+    row = jaxmpc.summary({"smooth": traj}, p).rows[0]
+    solved = np.asarray(traj.info.solved)
+    codes, counts = np.unique(np.asarray(traj.info.status)[solved], return_counts=True)
+    assert row["statuses"] == dict(zip(codes.tolist(), counts.tolist(), strict=True))
+    assert row["status_names"] == f"SOLVED: {steps // module.DELAY}"
+    xs, us = np.asarray(traj.xs), np.asarray(traj.us)
+    over = np.maximum(xs - np.asarray(p.params.x_upper), np.asarray(p.params.x_lower) - xs)
+    assert row["max_state_violation"] == max(0.0, over.max())
+    assert np.all(np.abs(us) <= np.maximum(np.abs(p.params.u_lower), np.abs(p.params.u_upper)))
+    path = tmp_path / "run.png"
+    fig = jaxmpc.plot_run({"smooth": traj}, p, path=path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    assert len(titles) == p.spec.nx + p.spec.nu + 2
+    assert titles[-2].startswith("tube radius") and titles[-1] == "solves (all SOLVED)"
+    assert fig.axes[0].collections, "the tube's band on the first state"

@@ -6,6 +6,7 @@ loader's errors before MuJoCo's. Loading only, MuJoCo C, no JAX compile: the clo
 of this file is `tests/test_examples.py::test_mjcf_arm`. The published Menagerie UR5e itself
 is not in the repository, so loading it is not tested here."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -141,3 +142,44 @@ def test_euler_file_warns_and_integrator_overrides():
         mjcf.load_joint_arm(UR_LIKE, JOINTS, "wrist_3_link", (0.0, 0.1, 0.0))
     fast = load(site=SITE)
     assert fast.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+def _ramp_error(arm, command, u, samples: int) -> np.ndarray:
+    """`q - (q0 + samples delta u)` after `samples` samples of the constant command `u: (n,)`
+    from rest at `q0 = 0`, driven in MuJoCo C (no gravity): the servo targets ramp by
+    `delta u / substeps` per physics step, as `joint_plant` moves them."""
+    m = arm.mj_model
+    m.opt.gravity[:] = 0.0
+    d = mujoco.MjData(m)
+    target = np.zeros(arm.n)
+    h = arm.delta / arm.substeps
+    for _ in range(samples * arm.substeps):
+        target = target + h * u
+        d.ctrl[arm.actuators] = command(target, u)
+        mujoco.mj_step(m, d)
+    return d.qpos[arm.qadr] - samples * arm.delta * u
+
+
+def test_joint_damping_is_fed_forward(tmp_path):
+    """The older Menagerie UR5e's servo joints carry damping 200 (the stand-in: 0.5): on a
+    constant ramp a position servo then lags by `b u / kp`, the torque that holds the joint at
+    speed over the stiffness. The feed-forward of `mjcf_plant.servo_command` removes it. Closed
+    forms (MuJoCo C the physics), after the transient: the error is `h u - b u / kp` without
+    the feed-forward and `h u` with it (`h` one physics step: the ramped target leads the
+    joint by one step's motion, damping or not)."""
+    from jaxmpc.plants.mjcf_plant import servo_command
+
+    text = UR_LIKE.read_text().replace(
+        'armature="0.1" damping="0.5"', 'armature="0.1" damping="200"'
+    )
+    damped = tmp_path / "damped.xml"
+    damped.write_text(text)
+    arm = mjcf.load_joint_arm(damped, JOINTS, site=SITE, integrator="implicitfast")
+    np.testing.assert_array_equal(arm.damping, [200.0] * 3)
+    u = np.array([0.2, -0.2, 0.05])  # within the servos' force ranges (150, 150, 28 N m)
+    lag, lead = 200.0 * u / arm.kp, arm.delta / arm.substeps * u
+    servo_only = dataclasses.replace(arm, damping=np.zeros(3))
+    unfolded = _ramp_error(servo_only, servo_command(servo_only, np), u, 80)
+    np.testing.assert_allclose(unfolded, lead - lag, rtol=0.01)
+    folded = _ramp_error(arm, servo_command(arm, np), u, 80)
+    np.testing.assert_allclose(folded, lead, rtol=0.05)

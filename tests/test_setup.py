@@ -12,7 +12,7 @@ import scipy.linalg
 from _setup_args import DELTA, setup_kwargs
 
 from jaxmpc.checked import checked, value_checks
-from jaxmpc.disturbance import largest_disturbance
+from jaxmpc.disturbance import DisturbanceWarning, largest_disturbance, tick_values
 from jaxmpc.mpc import cold_guess, solve_linear_ocp
 from jaxmpc.problem import setup, with_disturbance
 
@@ -94,10 +94,12 @@ def test_largest_disturbance_closed_form():
     """x+ = a x + b u with given curvature c (xx block): the tube's unit radius is
     `u = sum_{s < m + N} |a + b k|^s` and `eta_w_max = 1 / (4 (c / 2) u^2)`."""
     a, b, c, N, m = 1.05, 0.2, 0.3, 5, 2
-    problem = setup(
-        lambda x, u, p: a * x + b * u,
-        **setup_kwargs(1, 1, horizon=N, eta_H=c, curvature=np.array([c, 0.0, 0.0])),
-    )
+    kwargs = setup_kwargs(1, 1, horizon=N, eta_H=c, curvature=np.array([c, 0.0, 0.0]))
+
+    def scalar_model(x, u, p):
+        return a * x + b * u
+
+    problem = setup(scalar_model, **kwargs)
     P = scipy.linalg.solve_discrete_are(
         np.array([[a]]), np.array([[b]]), np.eye(1), 0.1 * np.eye(1)
     )
@@ -109,6 +111,27 @@ def test_largest_disturbance_closed_form():
     bound = largest_disturbance(problem, m, states=np.array([[0.0], [0.5]]))
     np.testing.assert_allclose(bound.per_state, expected, rtol=1e-9)
     assert bound.label == "given" and bound.eta_1_max == bound.eta_w_max
+    # From a start x0: its first tube (no gap: N stages) and 3 ticks of the nominal loop.
+    from_x0 = largest_disturbance(problem, m, x0=np.array([0.5]), ticks=3)
+    np.testing.assert_allclose(from_x0.per_state, expected, rtol=1e-9)
+    assert from_x0.states.shape == (4, 1) and from_x0.states[0, 0] == 0.5  # and the goal
+    assert "3 ticks" in from_x0.covered and "x0" in from_x0.covered
+    first_unit = sum(acl**s for s in range(N))
+    tick = jax.jit(lambda p, x: tick_values(problem.spec, p, x, m))(problem.params, jnp.ones(1))
+    np.testing.assert_allclose(tick[1], 1.0 / (2.0 * c * first_unit**2), rtol=1e-9)
+    # setup with the smooth MPC's delay: the bound, and a warning (or an error) above it.
+    with pytest.warns(DisturbanceWarning, match="eta_1_max"):
+        above = setup(scalar_model, **kwargs, eta_1=2 * expected, delay=m, x0=np.array([0.5]))
+    np.testing.assert_allclose(above.bound.eta_1_max, expected, rtol=1e-9)
+    with pytest.raises(ValueError, match="eta_1_max"):
+        setup(scalar_model, **kwargs, eta_1=2 * expected, delay=m, strict=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        below = setup(scalar_model, **kwargs, eta_1=0.5 * expected, delay=m, x0=np.array([0.5]))
+        with pytest.warns(DisturbanceWarning):
+            with_disturbance(below, 1.5 * expected)
+    with pytest.raises(ValueError, match="x0: given without delay"):
+        setup(scalar_model, **kwargs, x0=np.array([0.5]))
     assert np.isinf(
         largest_disturbance(
             setup(double_integrator, **setup_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3))), 1
@@ -168,3 +191,43 @@ def test_hand_built_spec_model_is_checked(linear):
         ideal_mpc(spec).init(jnp.array([0, 0]), params)
     with pytest.raises(TypeError, match="x0: expected dtype float64"):
         jax.jit(ideal_mpc(spec).init)(x0.astype(jnp.float32), params)
+
+
+def test_empty_tightening_is_its_own_status(linear):
+    """A tube wider than half an input's range leaves the tightened range empty: the smooth
+    MPC reports TIGHTENING_EMPTY (not the QP's PRIMAL_INFEASIBLE), and only then. The
+    reference is the tightening itself, computed apart (`tightening` along the plan's
+    linearization), and the bounds' half range."""
+    from jaxmpc.control import smooth_mpc
+    from jaxmpc.control.smooth import ancillary_gain
+    from jaxmpc.control.tightening import tightening
+    from jaxmpc.mpc import OCPStatus, linearize_guess
+
+    spec, x0 = linear.spec, jnp.array([0.2, 0.0])
+    controller = smooth_mpc(spec, 1)
+    first_status = jax.jit(lambda params: controller.init(x0, params).status)
+
+    def widest(params):  # the largest input tightening over the horizon, the first plan's tube
+        guess = cold_guess(spec, params, x0)
+        K = ancillary_gain(spec, params, x0)
+        model = linearize_guess(spec, params, guess)
+        no_gap = (x0[None], jnp.zeros((0, 1)))
+        return jnp.max(tightening(spec, params, no_gap, model, K, K, "robust").u_tight)
+
+    half_range = 0.5 * float(linear.params.u_upper[0] - linear.params.u_lower[0])
+    for eta_1, expected in ((1e-3, OCPStatus.SOLVED), (2.0, OCPStatus.TIGHTENING_EMPTY)):
+        params = with_disturbance(linear, eta_1).params
+        assert (float(jax.jit(widest)(params)) > half_range) == (expected != OCPStatus.SOLVED)
+        assert int(first_status(params)) == expected
+
+
+def test_bound_arguments_are_checked_before_any_work():
+    kwargs = setup_kwargs(2, 1, eta_H=0.0, curvature=np.zeros(3))
+    with pytest.raises(ValueError, match="delay"):
+        setup(double_integrator, **kwargs, delay=0)
+    with pytest.raises(ValueError, match="x0"):
+        setup(double_integrator, **kwargs, delay=1, x0=np.zeros(3))
+    with pytest.raises(ValueError, match="x0"):
+        setup(double_integrator, **kwargs, delay=1, x0=np.array([np.nan, 0.0]))
+    with pytest.raises(TypeError, match="strict"):
+        setup(double_integrator, **kwargs, delay=1, strict="yes")

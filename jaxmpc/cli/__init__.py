@@ -13,6 +13,7 @@ starts the `N` processes on this machine itself (`multiprocess.launch`).
 """
 
 import argparse
+import contextlib
 import os
 import sys
 import traceback
@@ -235,12 +236,17 @@ def main(argv=None) -> int:
     args.precision = _configure(args)
     import jax
 
+    from ..progress import compile_progress
     from . import commands
 
+    # Every command reports its long compiles (its own messages say what it runs).
+    progress = contextlib.nullcontext() if getattr(args, "quiet", False) else compile_progress()
     if jax.process_count() == 1:
-        return getattr(commands, args.func)(args)
+        with progress:
+            return getattr(commands, args.func)(args)
     try:
-        return getattr(commands, args.func)(args)
+        with progress:
+            return getattr(commands, args.func)(args)
     except Exception:
         # Exit now: at a normal exit JAX would wait for the other processes, which may be
         # waiting for this one (the launcher, or their heartbeat timeout, stops them).

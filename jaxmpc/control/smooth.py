@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..linearize import rollout
 from ..mpc import (
@@ -102,13 +103,35 @@ def _with_fallback(spec, params, ok, plan: Plan, x_start, fallback_us, warm) -> 
 
 
 def _plan_from(
-    spec, tube, nonlinear, x_start, guess, fallback_us, gap, K_gap, K, warm, t, params, terminal
+    spec,
+    tube,
+    nonlinear,
+    x_start,
+    guess,
+    fallback_us,
+    gap,
+    K_gap,
+    K,
+    warm,
+    t,
+    params,
+    terminal,
+    untightened=False,
+    tube_guess=None,
 ):
     """The plan for `x_start`, and its status and fallback flag: OCP 1 by SQP where
     `nonlinear` (static), else OCP 2 (`terminal`: the `RiccatiSolution` of
-    `mpc.terminal_weight` at `t`)."""
+    `mpc.terminal_weight` at `t`). `untightened` (bool, may be traced): solve without the
+    tightening (the plan the first tube is then built along); `tube_guess`: the plan the
+    tube is linearized along (default `guess`, which the solve starts from)."""
     model = linearize_guess(spec, params, guess)
-    tight = tightening(spec, params, gap, model, K_gap, K, tube)
+    tube_model = model if tube_guess is None else linearize_guess(spec, params, tube_guess)
+    tight = tightening(spec, params, gap, tube_model, K_gap, K, tube)
+    tight = tight._replace(
+        x_tight=jnp.where(untightened, 0.0, tight.x_tight).astype(tight.x_tight.dtype),
+        u_tight=jnp.where(untightened, 0.0, tight.u_tight).astype(tight.u_tight.dtype),
+        settled=tight.settled | untightened,
+    )
     args = (spec, params, x_start, guess, t, tight.x_tight, tight.u_tight)
     solve = solve_nonlinear_ocp if nonlinear else solve_linear_ocp
     sol = solve(*args, warm_start=warm, model=model, terminal=terminal)
@@ -116,8 +139,24 @@ def _plan_from(
     ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us)) & tight.settled
     plan = Plan(sol.plan, K, tight.radius, sol.qp, tight.proven & ok)  # a fallback: not proven
     plan = _with_fallback(spec, params, ok, plan, x_start, fallback_us, warm)
-    status = jnp.where(tight.settled, sol.status, OCPStatus.TUBE_UNSETTLED)
+    status = jnp.where(
+        empty_tightening(spec, params, tight), OCPStatus.TIGHTENING_EMPTY, sol.status
+    )
+    status = jnp.where(tight.settled, status, OCPStatus.TUBE_UNSETTLED)
     return plan, status.astype(jnp.int32), ~ok, sol.qp.iterations
+
+
+def empty_tightening(spec: MPCSpec, params, tight) -> jax.Array:
+    """Bool scalar: the tightening leaves an empty range where the bounds themselves are
+    ordered (`lower + tight > upper - tight` for an input or a constrained state row at some
+    stage); crossed bounds are the QP's to report (INFEASIBLE)."""
+
+    def empty(lower, upper, t):
+        return jnp.any((lower <= upper) & (upper - lower < 2 * t))
+
+    rows = np.asarray(spec.state_rows, np.int64)
+    x_rows = (params.x_lower[rows], params.x_upper[rows], tight.x_tight[:, rows])
+    return empty(params.u_lower, params.u_upper, tight.u_tight) | empty(*x_rows)
 
 
 def smooth_mpc(
@@ -143,11 +182,16 @@ def smooth_mpc(
         raise TypeError(f"converge: expected a bool, got {converge!r}")
     m, N = delay, spec.horizon
 
-    def plan_from(*args, first):
-        return _plan_from(spec, tube, first or converge, *args)
+    def plan_from(*args, first, **options):
+        return _plan_from(spec, tube, first or converge, *args, **options)
 
     def init(x0, params):
-        # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP.
+        # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP twice
+        # from the cold guess: untightened, then with the tube built along that first plan
+        # (the tube `disturbance.largest_disturbance` evaluates; along the cold guess, e.g. a
+        # pole left to fall, it is far wider). The second solve starts from the cold guess,
+        # not from the untightened plan, which the tightening makes infeasible (on the arm
+        # its SQP then stopped short). One `scan`, so the SQP is traced once.
         x0 = check_setup(spec, params, x0)
         no_gap = (x0[None], jnp.zeros((0, spec.nu), x0.dtype))
         guess = cold_guess(spec, params, x0)
@@ -156,9 +200,16 @@ def smooth_mpc(
         warm = warm_start(zero, guess.us, 0, N)
         t0 = jnp.int32(0)
         terminal = terminal_memo(spec, params, t0)
-        plan, status, fallback, _ = plan_from(
-            x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution, first=True
-        )
+
+        def attempt(along, untightened):
+            args = (x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution)
+            options = dict(untightened=untightened, tube_guess=along)
+            plan, status, fallback, _ = plan_from(*args, first=True, **options)
+            return plan.nominal, (plan, status, fallback)
+
+        passes = jnp.array([True, False])
+        last = jax.lax.scan(attempt, guess, passes)[1]
+        plan, status, fallback = jax.tree.map(lambda a: a[-1], last)
         monitor = monitor_init(x0, fallback)
         return SmoothState(t0, plan, plan, status, fallback, monitor, terminal)
 

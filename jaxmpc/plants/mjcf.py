@@ -14,11 +14,17 @@ they are and `mjcf_plant.joint_plant` makes the `Plant`:
 * Servos. A position servo (`<position>`, or `<general>` with `biasprm = (0, -kp, -kv)`) is
   driven through its target: the plant state carries a target `r: (n,)` and each of the
   `substeps` physics steps of a sample moves it by `delta u / substeps` (a ramp); the servo
-  is sent `ctrl = r + (kv / kp) u` (velocity feed-forward: its damping term `-kv qdot` would
-  otherwise make the joint lag the ramp by `kv u / kp`). `init` starts the target at
-  `q0 + g(q0) / kp` (`g` the bias forces at rest: gravity), so the arm rests at `q0` instead
-  of sagging. A velocity servo (`biasprm = (0, 0, -kv)`) gets `ctrl = u` directly.
-  The gear must be 1 on position servos.
+  is sent `ctrl = r + (kv + b) u / kp` (feed-forward of the damping torque that opposes a
+  joint moving at `u`: the servo's `kv` and the joint's own `b`; without it the joint lags
+  the ramp by that torque over `kp`, with the older Menagerie UR5e's `b = 200` a lag ten
+  times the model's other errors). `init` starts the target at `q0 + g(q0) / kp` (`g` the
+  bias forces at rest: gravity), so the arm rests at `q0` instead of sagging. A velocity
+  servo (`biasprm = (0, 0, -kv)`) gets `ctrl = u + b u / kv`, for the same reason
+  (`mjcf_plant.servo_command`). Not fed forward, error sources `calibrate` measures: the
+  joints' armature (inertia, which no static feed-forward cancels: a longer transient after
+  each input change) and friction loss (a force of `sign(qdot)`, discontinuous where the
+  joint stops, which MuJoCo applies through a soft constraint). The gear must be 1 on
+  position servos.
 * Disturbance: `w: (n,)` is added to `q` after each sample.
 * End effector: a `site` (what published files offer as the tool point, e.g. the
   Menagerie's `attachment_site`) or a `body`, each with an `offset: (3,)` in its frame (the
@@ -59,7 +65,8 @@ class JointArm:
     """The reduced model: `mj_model` (locked joints removed, timestep `delta / substeps`),
     `joints` (active, in order), `qadr`, `dofadr`, `actuators`: `(n,)` indices, `position`:
     `(n,)` bool (position servo, else velocity servo), `kp, kv: (n,)` the position servos'
-    gains (0 for velocity servos),
+    gains (0 for velocity servos), `velocity_gain: (n,)` the velocity servos' (0 for position
+    servos), `damping, frictionloss, armature: (n,)` the active joints' (`dof_*`),
     `body`, `body_id`, `offset: (3,)` the end effector in the body's frame, `locked`: names
     removed, `delta`, `substeps`, `site`: the end effector's site (`None`: a body and offset)."""
 
@@ -71,6 +78,10 @@ class JointArm:
     position: np.ndarray
     kp: np.ndarray
     kv: np.ndarray
+    velocity_gain: np.ndarray
+    damping: np.ndarray
+    frictionloss: np.ndarray
+    armature: np.ndarray
     body: str
     body_id: int
     offset: np.ndarray
@@ -196,8 +207,9 @@ def keyframe(arm: "JointArm", name: str) -> np.ndarray:
     return np.asarray(arm.mj_model.key_qpos[kid][arm.qadr], np.float64)
 
 
-def _servo(m: mujoco.MjModel, jid: int, name: str) -> tuple[int, bool, float, float]:
-    """`(actuator, is_position, kp, kv)` of the one joint actuator on joint `jid`."""
+def _servo(m: mujoco.MjModel, jid: int, name: str) -> tuple[int, bool, float, float, float]:
+    """`(actuator, is_position, kp, kv, velocity_gain)` of the one joint actuator on joint
+    `jid` (`kp, kv` 0 for a velocity servo, `velocity_gain` 0 for a position servo)."""
     acts = [
         a
         for a in range(m.nu)
@@ -229,8 +241,8 @@ def _servo(m: mujoco.MjModel, jid: int, name: str) -> tuple[int, bool, float, fl
             f"position servo on joint {name!r} needs gear 1, got {m.actuator_gear[a, 0]}"
         )
     if not position:
-        return a, False, 0.0, 0.0
-    return a, True, float(gain), float(-bias[2])
+        return a, False, 0.0, 0.0, float(gain)
+    return a, True, float(gain), float(-bias[2]), 0.0
 
 
 def _check_integrator(m: mujoco.MjModel, integrator) -> None:
@@ -294,6 +306,10 @@ def load_joint_arm(
         position=np.array([s[1] for s in servos]),
         kp=np.array([s[2] for s in servos]),
         kv=np.array([s[3] for s in servos]),
+        velocity_gain=np.array([s[4] for s in servos]),
+        damping=np.array([m.dof_damping[m.jnt_dofadr[j]] for j in jids]),
+        frictionloss=np.array([m.dof_frictionloss[m.jnt_dofadr[j]] for j in jids]),
+        armature=np.array([m.dof_armature[m.jnt_dofadr[j]] for j in jids]),
         body=body,
         body_id=int(body_id),
         offset=offset,

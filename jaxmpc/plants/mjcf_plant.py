@@ -29,6 +29,21 @@ def joint_integrator(delta: float):
     return F
 
 
+def servo_command(arm: JointArm, xp=jnp):
+    """`command(target: (n,), u: (n,)) -> ctrl: (n,)` of the active joints' servos (`mjcf`'s
+    module docstring): position servos `target + (kv + b) u / kp`, velocity servos
+    `u + b u / kv`, with the joints' damping `b`. `xp`: the array module (`jax.numpy`, or
+    `numpy` to drive MuJoCo directly)."""
+    position = np.asarray(arm.position)
+    gain = np.where(position, arm.kp, arm.velocity_gain)
+    slope = np.where(position, arm.kv + arm.damping, arm.damping) / np.where(gain > 0, gain, 1.0)
+
+    def command(target, u):
+        return xp.where(position, target, u) + slope * u
+
+    return command
+
+
 def joint_plant(arm: JointArm) -> Plant:
     """The MJX plant of `arm`: `init(x0: (n,), p)`, `step(state, u: (n,), w: (n,), p)`,
     `measure(state, p) -> q: (n,)`; `params` is `()` (the physics are the file's)."""
@@ -39,7 +54,7 @@ def joint_plant(arm: JointArm) -> Plant:
     qadr, dofadr, act = (jnp.asarray(v) for v in (arm.qadr, arm.dofadr, arm.actuators))
     position = jnp.asarray(arm.position)
     kp = jnp.asarray(np.where(arm.position, arm.kp, 1.0))
-    lead = jnp.asarray(np.where(arm.position, arm.kv / np.where(arm.position, arm.kp, 1.0), 0.0))
+    command = servo_command(arm)
     S, h = arm.substeps, arm.delta / arm.substeps
 
     def init(x0, params):
@@ -67,8 +82,7 @@ def joint_plant(arm: JointArm) -> Plant:
         def substep(k, carry):
             d, target = carry
             target = target + h * u
-            servo = jnp.where(position, target + lead * u, u)
-            ctrl = jnp.zeros(m.nu, d.qpos.dtype).at[act].set(servo)
+            ctrl = jnp.zeros(m.nu, d.qpos.dtype).at[act].set(command(target, u))
             return mjx.step(model, d.replace(ctrl=ctrl)), target
 
         d, target = jax.lax.fori_loop(0, S, substep, (d, state.target))

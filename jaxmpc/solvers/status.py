@@ -2,7 +2,7 @@
 
 Every code is an ``int32`` scalar in a result (``QPSolution.status``, ``OCPSolution.status``),
 so a vmapped batch reports one per sample. `CODES` is the single table: the QP's codes
-([`QPStatus`][jaxmpc.QPStatus]: 0-4 and 8) and the OCP's own (5-7); `OCPStatus` (in
+([`QPStatus`][jaxmpc.QPStatus]: 0-4 and 8) and the OCP's own (5-7, 9); `OCPStatus` (in
 `jaxmpc.mpc`) keeps the QP's names. Every method of `solve_qp` and the C++ kernel
 (``native/src/qp_status.h``) report in these codes; ``RUNNING`` is the loops' internal
 not-yet-stopped marker, never returned. Each code carries a one-line remedy:
@@ -58,6 +58,12 @@ CODES: dict[int, tuple[str, str]] = {
         "NOT_CONVEX",
         "H is not positive semidefinite (its Cholesky factorization, shifted by a tolerance, "
         "failed): the QP is not convex; check the weights (Q, P >= 0, R > 0).",
+    ),
+    9: (
+        "TIGHTENING_EMPTY",
+        "The tube's tightening leaves an empty range (lower + tightening > upper - "
+        "tightening) for an input or a state row: reduce the disturbance bound eta_w, the "
+        "delay or the horizon, or widen that bound.",
     ),
 }
 QP_CODES = (0, 1, 2, 3, 4, 8)
