@@ -68,8 +68,8 @@ def vector_field(x, u, p):
     return jnp.concatenate([dq, ddq])
 
 
-def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0):
-    """The `Problem` of the arm (nominal RK4 model, mismatch against the finer plant)."""
+def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0, **options):
+    """The `Problem` of the arm (`options`: more `jaxmpc.setup` arguments)."""
     bound = np.array([2.0, 2.0, 1.0, 1.0])
     return setup(
         rk4(vector_field, DELTA),
@@ -86,6 +86,7 @@ def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0):
         delta=DELTA,
         eta_1=eta_1,
         bound_samples=bound_samples,
+        **options,
     )
 
 

@@ -48,8 +48,9 @@ def vector_field(x, u, p):
     return jnp.stack([u[0] * jnp.cos(x[2]), u[0] * jnp.sin(x[2]), u[1]])
 
 
-def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0):
-    """The unicycle's `Problem` (a warning says the terminal fell back to `reduced`)."""
+def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0, **options):
+    """The unicycle's `Problem` (a warning says the terminal fell back to `reduced`;
+    `options`: more `jaxmpc.setup` arguments)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore" if __name__ != "__main__" else "default")
         return setup(
@@ -66,6 +67,7 @@ def make_problem(horizon: int, bound_samples: int = 20_000, eta_1: float = 0.0):
             eta_1=eta_1,
             plant_model=rk4(vector_field, DELTA, substeps=10),
             bound_samples=bound_samples,
+            **options,
         )
 
 
