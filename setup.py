@@ -21,12 +21,17 @@ from setuptools.command.build_ext import build_ext
 SOURCES = [
     "jaxmpc/native/src/condense.cc",
     "jaxmpc/native/src/dual_active_set_ffi.cc",
+    "jaxmpc/native/src/qp_solve_ffi.cc",
     "jaxmpc/native/src/thread_pool.cc",
 ]
 HEADERS = [
+    "jaxmpc/native/src/dense_cholesky.h",
     "jaxmpc/native/src/dual_active_set.h",
+    "jaxmpc/native/src/interior_point.h",
+    "jaxmpc/native/src/qp_certificate.h",
     "jaxmpc/native/src/qp_check.h",
     "jaxmpc/native/src/qp_status.h",
+    "jaxmpc/native/src/ruiz.h",
     "jaxmpc/native/src/thread_pool.h",
 ]
 

@@ -8,7 +8,11 @@ time by ``setup.py``) do the same work in one call each:
   (`jaxmpc.ocp.condense` uses it on the CPU; tangents come from the JAX version);
 * ``dual_active_set``: a Goldfarb-Idnani dual active-set solve of a strictly convex QP
   (`jaxmpc.solve_qp` uses it on the CPU, unbatched, and accepts its answer only where it
-  passes the one acceptance test of every method).
+  passes the one acceptance test of every method);
+* ``qp_solve``: that kernel and, in the same call where its answer is not accepted, a dense
+  primal-dual interior point method (``src/interior_point.h``) for what the kernel cannot do
+  (semidefinite ``H``, LPs, infeasibility certificates): `jaxmpc.solve_qp`'s ``"auto"`` on
+  the CPU, one problem or a vmapped batch. `ipm_solves()` counts the interior point solves.
 
 Both are used only through `jax.lax.platform_dependent` (other platforms lower the JAX version)
 and only where the library was built (`available()`); float32 and float64 each have their own
@@ -28,6 +32,6 @@ The kernel's answer is judged by the acceptance test of `jaxmpc.solve_qp` in C++
 output is a `jaxmpc.QPStatus` code, SOLVED only where that test passed (``src/qp_status.h``).
 """
 
-from .library import NativeStatus, available, set_threads, status, target, threads
+from .library import NativeStatus, available, ipm_solves, set_threads, status, target, threads
 
-__all__ = ["NativeStatus", "available", "set_threads", "status", "target", "threads"]
+__all__ = ["NativeStatus", "available", "ipm_solves", "set_threads", "status", "target", "threads"]

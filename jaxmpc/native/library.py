@@ -25,9 +25,11 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-_KERNELS = ("condense", "dual_active_set", "qp_check")
+_KERNELS = ("condense", "dual_active_set", "qp_check", "qp_solve", "qp_certificate")
 # The thread pool's C functions (src/thread_pool.h): not FFI targets, never registered.
 _POOL_SYMBOLS = ("jaxmpc_native_get_threads", "jaxmpc_native_set_threads")
+# The interior point solves the library ran (src/qp_solve_ffi.cc): a diagnostic counter.
+_COUNTER_SYMBOL = "jaxmpc_native_ipm_solves"
 _DTYPES = {np.dtype(np.float32): "f32", np.dtype(np.float64): "f64"}
 
 _lock = threading.Lock()
@@ -113,6 +115,7 @@ def _load() -> NativeStatus:
             for s in _DTYPES.values()
         }
         get, set_ = (getattr(library, name) for name in _POOL_SYMBOLS)
+        counter = getattr(library, _COUNTER_SYMBOL)
     except (OSError, AttributeError) as error:
         reason = f"could not load {path}: {type(error).__name__}: {error}"
         warnings.warn(
@@ -124,7 +127,8 @@ def _load() -> NativeStatus:
         registrations[name] = registrations.get(name, 0) + 1
     get.argtypes, get.restype = [], ctypes.c_int
     set_.argtypes, set_.restype = [ctypes.c_int], ctypes.c_int
-    _pool = (get, set_)
+    counter.argtypes, counter.restype = [], ctypes.c_int64
+    _pool = (get, set_, counter)
     return NativeStatus(True, True, True, path, "")
 
 
@@ -166,6 +170,16 @@ def threads() -> int:
     if not _registered() or _pool is None:
         return 0
     return int(_pool[0]())
+
+
+def ipm_solves() -> int:
+    """How many interior point solves the kernels' ``qp_solve`` ran in this process (every
+    thread; the fallback behind the active-set kernel, `jaxmpc.solvers.qp`): a diagnostic
+    counter, e.g. for a test that the fallback did not run. 0 where the kernels are not
+    available."""
+    if not _registered() or _pool is None:
+        return 0
+    return int(_pool[2]())
 
 
 def set_threads(n: int | None) -> None:

@@ -21,11 +21,28 @@ def usable(qp) -> bool:
     return native.available(qp.g.dtype)
 
 
-def solve(qp, tol: float, max_iter: int | None = None) -> MethodResult:
-    """One kernel solve of a validated ``QP`` (huge bounds dropped, no gradients), tested at
-    ``tol``: SOLVED where accepted, NUMERICAL_ERROR for non-finite data or an ``H`` whose
-    Cholesky factorization failed, MAX_ITER otherwise. ``max_iter`` (static): the kernel's
-    limit on sides added, by default ``2 p + 10`` with ``p = m + n`` rows of ``[C; I]``."""
+KERNEL, IPM, KERNEL_THEN_IPM = 1, 2, 3
+"""The ``stages`` of one native solve (``src/qp_solve_ffi.cc``): the active-set kernel alone,
+the interior point method alone, or the kernel and, where its answer is not accepted, the
+interior point method in the same call."""
+
+
+def solve(
+    qp, tol: float, max_iter: int | None = None, stages: int = KERNEL, ipm_max_iter: int = 50
+) -> MethodResult:
+    """One native solve of a validated ``QP`` (huge bounds dropped, no gradients), tested at
+    ``tol`` (static, as ``max_iter``, ``stages`` and ``ipm_max_iter``).
+
+    ``stages=KERNEL``: the dual active-set kernel alone: SOLVED where accepted,
+    NUMERICAL_ERROR for non-finite data or an ``H`` whose Cholesky factorization failed,
+    MAX_ITER otherwise. ``IPM`` / ``KERNEL_THEN_IPM``: the C++ interior point method (alone,
+    or behind the kernel in one call), which reports every status of the contract: SOLVED
+    where accepted, PRIMAL_INFEASIBLE / DUAL_INFEASIBLE with a certificate that passed the
+    C++ certificate tests (``src/qp_certificate.h``; the ray in ``y`` / ``z``), NOT_CONVEX
+    where ``H`` fails the convexity rule of `_acceptance.is_convex`, NUMERICAL_ERROR for
+    non-finite data, MAX_ITER otherwise. ``max_iter``: the kernel's limit on sides added, by
+    default ``2 p + 10`` with ``p = m + n`` rows of ``[C; I]``; ``ipm_max_iter``: the interior
+    point method's. ``iterations``: sides the kernel added plus interior point iterations."""
     n, m = qp.g.shape[0], qp.C.shape[0]
     max_iter = 2 * (m + n) + 10 if max_iter is None else max_iter
     dtype = qp.g.dtype
@@ -33,18 +50,25 @@ def solve(qp, tol: float, max_iter: int | None = None) -> MethodResult:
     hi = jnp.concatenate([qp.u, qp.ub])
     vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
     scalar = jax.ShapeDtypeStruct((), jnp.int32)
-    call = jax.ffi.ffi_call(
-        native.target("dual_active_set", dtype),
-        (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar),
-        vmap_method="broadcast_all",
-    )
-    z, y, act_lo, act_hi, checked, kernel_status, _ = call(
-        qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter)
-    )
-    failed = jnp.where(kernel_status == QPStatus.NUMERICAL_ERROR, kernel_status, QPStatus.MAX_ITER)
-    status = jnp.where(checked[..., 0] > 0, QPStatus.SOLVED, failed).astype(jnp.int32)
-    zero = jnp.zeros(jnp.shape(status), jnp.int32)
-    return MethodResult(z, y, status, zero, checked[..., 1], checked[..., 2], act_lo, act_hi)
+    outs = (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar)
+    if stages == KERNEL:
+        call = jax.ffi.ffi_call(
+            native.target("dual_active_set", dtype), outs, vmap_method="broadcast_all"
+        )
+        z, y, act_lo, act_hi, checked, kernel_status, its = call(
+            qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter)
+        )
+        failed = jnp.where(
+            kernel_status == QPStatus.NUMERICAL_ERROR, kernel_status, QPStatus.MAX_ITER
+        )
+        status = jnp.where(checked[..., 0] > 0, QPStatus.SOLVED, failed).astype(jnp.int32)
+    else:
+        call = jax.ffi.ffi_call(native.target("qp_solve", dtype), outs, vmap_method="broadcast_all")
+        z, y, act_lo, act_hi, checked, status, its = call(
+            qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter),
+            ipm_max_iter=np.int64(ipm_max_iter), stages=np.int64(stages),
+        )  # fmt: skip
+    return MethodResult(z, y, status, its, checked[..., 1], checked[..., 2], act_lo, act_hi)
 
 
 def accept_rows(H, g, C, lo, hi, z, y, tol: float, convex) -> Verdict:
