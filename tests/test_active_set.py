@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _refs import ipm_ran
 from test_qp import KEYS, clarabel_solve, ocp_qps, to_qp
 
 import jaxmpc
@@ -37,16 +38,16 @@ def case():
     d["l"], d["u"] = 0.2 * d["l"], 0.2 * d["u"]  # tighter rows: some active
     qp = to_qp(d, 0)
     ref = clarabel_solve(*(d[k][0] for k in KEYS))
-    sol = cold(qp)
+    sol, ran = ipm_ran(lambda: cold(qp))
     assert np.sum(np.asarray(sol.y) != 0) > 0 and np.sum(np.asarray(sol.y_box) != 0) > 0
-    return d, qp, ref, sol
+    return d, qp, ref, sol, ran
 
 
 def test_cold_start_is_accepted_and_optimal(case):
-    """Cold, the rounds from the equality rows alone find the optimum: SOLVED with 0 interior
-    point iterations, equal to Clarabel."""
-    d, qp, ref, sol = case
-    assert int(sol.status) == QPStatus.SOLVED and int(sol.iterations) == 0
+    """Cold, the active set (the C++ kernel on a CPU, else the rounds from the equality rows
+    alone) finds the optimum: SOLVED with no interior point method run, equal to Clarabel."""
+    d, qp, ref, sol, ran = case
+    assert int(sol.status) == QPStatus.SOLVED and not ran
     np.testing.assert_allclose(np.asarray(sol.z), ref, atol=1e-8)
     assert float(sol.primal_residual) <= 1e-9 and float(sol.dual_residual) <= 1e-9
 
@@ -54,8 +55,8 @@ def test_cold_start_is_accepted_and_optimal(case):
 def test_warm_rounds_correct_a_wrong_active_set(case):
     """Warm starts with a wrong active set (the most active row dropped; an inactive row and a
     free variable's box added): the first round is rejected, later rounds correct the set and
-    the result equals Clarabel; `solve_qp` returns it with 0 interior point iterations."""
-    d, qp, ref, sol = case
+    the result equals Clarabel; `solve_qp` returns it with no interior point method run."""
+    d, qp, ref, sol, _ = case
     y, yb = np.asarray(sol.y), np.asarray(sol.y_box)
     drop = y.copy()
     drop[np.argmax(np.abs(y))] = 0.0
@@ -66,8 +67,9 @@ def test_warm_rounds_correct_a_wrong_active_set(case):
         ws, k = rounds(qp, jnp.asarray(y0), jnp.asarray(yb0))
         assert int(ws.status) == QPStatus.SOLVED and 1 < int(k) <= 6, int(k)
         np.testing.assert_allclose(np.asarray(ws.z), ref, atol=1e-8)
-        s = warm(qp, sol._replace(y=jnp.asarray(y0), y_box=jnp.asarray(yb0)))
-        assert int(s.status) == QPStatus.SOLVED and int(s.iterations) == 0
+        w = sol._replace(y=jnp.asarray(y0), y_box=jnp.asarray(yb0))
+        s, ran = ipm_ran(lambda w=w: warm(qp, w))
+        assert int(s.status) == QPStatus.SOLVED and not ran
         np.testing.assert_allclose(np.asarray(s.z), ref, atol=1e-8)
 
 
@@ -98,12 +100,14 @@ def test_vmap_and_grad(case):
     """Batched (the vmap rule: the kernel for the batch on a CPU, else the interior point
     method): same optimum to the tolerance. The implicit derivative of the cold active-set
     answer matches central differences and the batched one."""
-    d, qp, ref, sol = case
+    d, qp, ref, sol, _ = case
     qps = to_qp(d)
-    bat = jax.jit(jax.vmap(solve_qp))(qps)
+    bat, ran = ipm_ran(lambda: jax.jit(jax.vmap(solve_qp))(qps))
     kernel = jaxmpc.native.available() and jax.default_backend() == "cpu"
     assert np.all(np.asarray(bat.status) == QPStatus.SOLVED)
-    assert (int(bat.iterations[0]) == 0) == kernel  # the kernel reports no iterations
+    assert ran != kernel  # the kernel answers the batch; elsewhere the interior point method
+    if kernel:  # its iterations: the sides it added
+        assert int(bat.iterations[0]) > 0
     np.testing.assert_allclose(np.asarray(bat.z[0]), ref, atol=1e-8)
     v = jnp.asarray(np.random.default_rng(1).normal(size=qp.g.shape))
 
@@ -129,8 +133,8 @@ def test_box_sides_alone_are_solved_in_closed_form():
     C = jnp.tril(jnp.ones((3, n)))
     qp = QP(jnp.eye(n), -c, C, -100.0 * jnp.ones(3), 100.0 * jnp.ones(3), lb, ub)
     expected = np.clip(np.asarray(c), -1.0, 1.0)
-    sol = cold(qp)
-    assert int(sol.status) == QPStatus.SOLVED and int(sol.iterations) == 0
+    sol, ran = ipm_ran(lambda: cold(qp))
+    assert int(sol.status) == QPStatus.SOLVED and not ran
     np.testing.assert_allclose(np.asarray(sol.z), expected, atol=1e-12)
     np.testing.assert_allclose(np.asarray(sol.y), 0.0, atol=0.0)
     # Box multipliers: y_box = -(z - c) = c - z on the binding sides.

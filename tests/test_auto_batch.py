@@ -1,17 +1,19 @@
 """`solve_qp(method="auto")` under `vmap` (its batched rule): on a CPU with the kernels, one
-kernel call for the batch and the interior point method for the members it left unaccepted
-only, in chunks; without them, the interior point method for everyone. Either way each member
-gets the answer and status it gets alone, and every SOLVED member passes the acceptance test."""
+native call for the batch, the C++ interior point method inside it for the members the
+active-set kernel left unaccepted only; without them, the interior point method for
+everyone. Either way each member gets the answer and status it gets alone, and every SOLVED
+member passes the acceptance test."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxmpc
 from jaxmpc.solvers import QP, QPStatus, accept, solve_qp
 
 B, N_VAR, M_ROW = 150, 4, 3
-INFEASIBLE = 140  # the last chunk of the fallback overlaps the one before it (64 a chunk)
+INFEASIBLE = 140  # most members need the interior point method
 
 
 def mixed_batch(seed=0, size=B, infeasible=INFEASIBLE):
@@ -34,18 +36,18 @@ def mixed_batch(seed=0, size=B, infeasible=INFEASIBLE):
 
 @pytest.mark.parametrize(
     "size, infeasible",
-    [(B, INFEASIBLE), (5, 4)],  # chunks of 64; of 3 (half the batch)
+    [(B, INFEASIBLE), (5, 4)],
 )
 def test_batch_equals_loop_with_rejected_members(native, size, infeasible):
     qps, bad = mixed_batch(0, size, infeasible)
-    sol = jax.jit(jax.vmap(solve_qp))(qps)
+    before = jaxmpc.native.ipm_solves()
+    sol = jax.block_until_ready(jax.jit(jax.vmap(solve_qp))(qps))
     one = jax.jit(solve_qp)
     status = np.asarray(sol.status)
     np.testing.assert_array_equal(status == QPStatus.PRIMAL_INFEASIBLE, bad)
     np.testing.assert_array_equal(status == QPStatus.SOLVED, ~bad)
-    if native == "native":  # the kernel answered the feasible ones, the IPM the rest
-        iterations = np.asarray(sol.iterations)
-        assert np.all(iterations[~bad] == 0) and np.all(iterations[bad] > 0)
+    if native == "native":  # the kernel answered the feasible ones, the C++ IPM the rest
+        assert jaxmpc.native.ipm_solves() - before == int(np.sum(bad))
     for b in range(size):
         member = jax.tree.map(lambda a, b=b: a[b], qps)
         alone = one(member)

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from _arm import BATCH, GROUP, HORIZON, STEPS, batched, controller, init, loop, plant, reaching, x0
+from _refs import ipm_ran
 
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
@@ -69,7 +70,10 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
 
         jitted = jax.jit(step)
         state = init(name, delay)(x0(), setup.params)
-        u0, first, info = jitted(state, x0(), setup.params)
+        (u0, first, info), ran = ipm_ran(
+            lambda jitted=jitted, state=state: jitted(state, x0(), setup.params),
+            lambda out: out[2].qp_iterations,
+        )
         _same_types(state, first, name)
         u, second, _ = jitted(first, x0() + 1e-3, setup.params)
         jax.block_until_ready(u)
@@ -77,8 +81,8 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
         assert len(traces) == 1, name
         if name == "ideal":
             # The first tick re-solves init's problem, warm-started from its exact solution:
-            # the polish of that active set is accepted, no interior point iteration.
-            assert int(info.qp_iterations) == 0 and int(info.iterations) <= 2
+            # the active set answers it (on a CPU the kernel), no interior point method runs.
+            assert not ran and int(info.iterations) <= 2
             np.testing.assert_allclose(first.plan.us, state.plan.us, atol=1e-7)
             np.testing.assert_allclose(first.qp.z, first.plan.us.reshape(-1), atol=1e-12)
         if name == "smooth":

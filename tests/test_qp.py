@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _refs import ipm_ran
 
 from jaxmpc.solvers import QP, ActiveSetOptions, QPSolution, QPStatus, solve_qp
 
@@ -271,14 +272,14 @@ def _shift(v, k):
 def test_warm_path_loop_against_clarabel():
     """A loop of OCP-shaped QPs whose target moves one stage per step, each warm-started from
     the previous solution shifted by one stage: all SOLVED, equal to Clarabel, and most
-    accepted by the active-set step (0 interior point iterations)."""
+    accepted by the active-set step (no interior point method run)."""
     d = ocp_qps(1, seed=4)
     nu, n = 3, d["g"].shape[1]
     rng = np.random.default_rng(4)
     H = d["H"][0]
     signal = np.repeat(0.4 * np.sin(0.15 * np.arange(n // nu + 12))[:, None], nu, 1)
     signal = (signal + 0.05 * rng.normal(size=signal.shape)).reshape(-1)
-    prev, iters = None, []
+    prev, no_ipm = None, []
     for k in range(10):
         dk = {key: v[0].copy() for key, v in d.items()}
         dk["g"] = -H @ signal[k * nu : k * nu + n]
@@ -287,13 +288,14 @@ def test_warm_path_loop_against_clarabel():
             sol = solve(qp)
         else:
             w = prev._replace(z=_shift(prev.z, nu), y=_shift(prev.y, nu))
-            sol = warm(qp, w._replace(y_box=_shift(prev.y_box, nu)))
-            iters.append(int(sol.iterations))
+            w = w._replace(y_box=_shift(prev.y_box, nu))
+            sol, ran = ipm_ran(lambda qp=qp, w=w: warm(qp, w))
+            no_ipm.append(not ran)
         assert int(sol.status) == QPStatus.SOLVED
         ref = clarabel_solve(*(dk[key] for key in KEYS))
         np.testing.assert_allclose(np.asarray(sol.z), ref, atol=1e-6)
         prev = sol
-    assert sum(i == 0 for i in iters) >= len(iters) // 2, iters
+    assert sum(no_ipm) >= len(no_ipm) // 2, no_ipm
 
 
 def _wrong_active_sets(sol: QPSolution):
@@ -319,8 +321,8 @@ def test_warm_path_accepts_and_falls_back(ocp_case):
     d, qp, qp2, cold = ocp_case
     assert np.sum(np.asarray(cold.y) != 0) > 0 and np.sum(np.asarray(cold.y) == 0) > 0
     ref = clarabel_solve(*(np.asarray(getattr(qp2, k)) for k in KEYS))
-    w = warm(qp2, cold)  # same active set: accepted at once
-    assert int(w.status) == QPStatus.SOLVED and int(w.iterations) == 0
+    w, ran = ipm_ran(lambda: warm(qp2, cold))  # same active set: accepted at once
+    assert int(w.status) == QPStatus.SOLVED and not ran
     np.testing.assert_allclose(np.asarray(w.z), ref, atol=1e-7)
     assert float(w.primal_residual) <= 1e-9 and float(w.dual_residual) <= 1e-9
     # Rejected by the check (the interior point method then solves it; its own warm polish
@@ -372,9 +374,11 @@ def test_warm_path_vmap_and_grad(ocp_case):
     bad = _wrong_active_sets(cold)[0]
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), cold, bad)
     qps = jax.tree.map(lambda x: jnp.stack([x, x]), qp2)
-    sol = jax.jit(jax.vmap(lambda q, w: solve_qp(q, warm_start=w)))(qps, both)
+    batch = jax.jit(jax.vmap(lambda q, w: solve_qp(q, warm_start=w)))
+    # No interior point iteration for the exact warm start (on a CPU the kernel answers both).
+    sol, ran = ipm_ran(lambda: batch(qps, both), lambda out: out.iterations[0])
     assert np.all(np.asarray(sol.status) == QPStatus.SOLVED)
-    assert int(sol.iterations[0]) == 0
+    assert not ran
     np.testing.assert_allclose(np.asarray(sol.z[0]), np.asarray(sol.z[1]), atol=1e-7)
     v = jnp.asarray(np.random.default_rng(2).normal(size=qp.g.shape))
 
@@ -405,10 +409,9 @@ def test_select_method_states_the_rule(native):
     q64, q32 = to_qp(d), to_qp(d, dtype=jnp.float32)
     warm = solve_qp(q64)
     kernel = native == "native"
-    assert select_method(q64) == (["native", "ipm"] if kernel else ["active_set", "ipm"])
-    assert select_method(q64, warm) == (
-        ["native", "ipm"] if kernel else ["warm_round", "active_set", "ipm"]
-    )
+    native_ = ["native", "native_ipm"]
+    assert select_method(q64) == (native_ if kernel else ["active_set", "ipm"])
+    assert select_method(q64, warm) == (native_ if kernel else ["warm_round", "active_set", "ipm"])
     assert select_method(q32, warm) == (
-        ["warm_round", "native", "ipm"] if kernel else ["warm_round", "active_set", "ipm"]
+        ["warm_round", *native_] if kernel else ["warm_round", "active_set", "ipm"]
     )

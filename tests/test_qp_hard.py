@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _refs import ipm_ran
 
 from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 
@@ -306,9 +307,9 @@ def test_hard_float64_unbatched(cases):
     check; the same statuses and objectives as batched (where the kernel never runs)."""
     bad, by_kernel = [], 0
     for i, (kind, expected, c) in enumerate(cases):
-        sol = single(QP(*(jnp.asarray(c[k]) for k in KEYS)))
+        sol, ran = ipm_ran(lambda c=c: single(QP(*(jnp.asarray(c[k]) for k in KEYS))))
         status = int(sol.status)
-        by_kernel += status == S and int(sol.iterations) == 0
+        by_kernel += status == S and not ran
         if status != expected:
             bad.append((i, kind, status, int(expected)))
         elif expected == S:

@@ -86,7 +86,6 @@ import jaxmpc.solvers._active_set_iter as _active_set_iter
 import jaxmpc.solvers._empty as _empty
 import jaxmpc.solvers._ipm as _ipm
 import jaxmpc.solvers._native_qp as _native_qp
-import jaxmpc.solvers._rejected as _rejected
 import jaxmpc.solvers._scaling as _scaling
 
 from ..tracing import traced_once
@@ -206,6 +205,11 @@ def _warm_round_first(qp: QP, warm: bool) -> bool:
     return warm and jnp.finfo(qp.g.dtype).bits < 64
 
 
+def _native_cpu(qp: QP, small: bool) -> bool:
+    """Whether ``"auto"`` runs the native kernel and its C++ interior point method (static)."""
+    return _native_qp.usable(qp) and jax.default_backend() == "cpu" and small
+
+
 def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) -> list[str]:
     """The rule of ``method="auto"`` for one problem, as the ordered list of stages it tries
     (each stage runs only where the ones before it were rejected by the acceptance test):
@@ -213,24 +217,28 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
     1. on a CPU with the native kernels built (`jaxmpc.native.available`) and
        ``n <= cold_max_n``: ``"native"``, warm start or not in float64 (the kernel's Cholesky
        factorization is its convexity proof; a warm round before it cost more than it saved),
-       after the warm round (below) in float32;
+       after the warm round (below) in float32; then ``"native_ipm"``, the C++ interior point
+       method, inside the kernel's own FFI call (no JAX interior point method in the program:
+       XLA's CPU runtime costs every operation of an executable at each call, branch taken or
+       not);
     2. elsewhere, with a warm start, ``"warm_round"``: one active-set round on its active set,
        then ``"active_set"`` (more rounds, from the warm set or, cold and ``n <=
        cold_max_n``, from the equality rows);
-    3. ``"ipm"``, the interior point method, which alone may report infeasibility.
+    3. ``"ipm"``, the JAX interior point method (where no ``"native_ipm"`` ran before it).
 
-    Under ``jax.vmap`` the rule is ``["native", "ipm"]`` on a CPU with the kernels (and
-    ``n <= cold_max_n``): one kernel call for the batch, then the interior point method for
-    the members it left unaccepted only; elsewhere ``["ipm"]`` (a ``lax.cond`` with a batched
-    predicate runs both branches: a stage before it would cost every member its time).
-    Call it to see what a solve will run; shapes and dtype decide it, never values.
+    Only the interior point methods report infeasibility. Under ``jax.vmap`` the rule is
+    ``["native", "native_ipm"]`` on a CPU with the kernels (and ``n <= cold_max_n``): one
+    call for the batch, over the kernel library's threads; elsewhere ``["ipm"]`` (a
+    ``lax.cond`` with a batched predicate runs both branches: a stage before it would cost
+    every member its time). Call it to see what a solve will run; shapes and dtype decide it,
+    never values.
     """
     opts = ActiveSetOptions() if options is None else options
     n = jnp.shape(qp.g)[0]
     small = n <= opts.cold_max_n
-    if _native_qp.usable(qp) and jax.default_backend() == "cpu" and small:
+    if _native_cpu(qp, small):
         first = ["warm_round"] if _warm_round_first(qp, warm_start is not None) else []
-        return first + ["native", "ipm"]
+        return first + ["native", "native_ipm"]
     stages = ["warm_round"] if warm_start is not None else []
     if small or warm_start is not None:
         stages.append("active_set")
@@ -340,17 +348,18 @@ def _cold_start(qp: QP):
 
 
 def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
-    """The rule of `select_method`, one problem at a time: the stages before the interior
-    point method, each behind a ``lax.cond`` on the previous stage's acceptance, then the
-    interior point method behind one more (kept out of the earlier conds: an untaken branch
-    that holds it still costs each call its buffers); the batched rule (``custom_vmap``): on a
-    CPU the kernel for the batch, then the interior point method on its rejected members
-    only; elsewhere the interior point method."""
+    """The rule of `select_method`, one problem at a time. On a CPU with the kernels one FFI
+    call: the active-set kernel and, where it is not accepted, the C++ interior point method
+    (after a warm start's round behind a ``lax.cond`` in float32). Elsewhere the JAX stages,
+    each behind a ``lax.cond`` on the previous stage's acceptance, then the JAX interior point
+    method behind one more. The batched rule (``custom_vmap``): on a CPU the same one call for
+    the batch; elsewhere the JAX interior point method."""
     cold = warm is None
     start = _cold_start(qp) if cold else warm
     rounds = opts.cold_rounds if cold else opts.warm_rounds
     fraction = _active_set_iter.COLD_FRACTION if cold else _active_set_iter.WARM_FRACTION
     small = qp.g.shape[0] <= opts.cold_max_n
+    native_cpu = _native_cpu(qp, small)
 
     def ipm(qp, start):
         return _ipm.solve_method(qp, None if cold else start, max_iter, tol)
@@ -363,38 +372,32 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
         more = lambda: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
         return then(first, more)
 
-    def kernel(qp, start):
-        return _native_qp.solve(qp, tol)
-
-    def before_ipm(qp, start):
-        if not _native_qp.usable(qp) or not small:
-            return rounds_path(qp, start)
-        if not _warm_round_first(qp, not cold):
-            # On a CPU the kernel: in float64 a warm round before it cost the bench loop's
-            # warm solves about twice the kernel alone (a second factorization for the
-            # convexity proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
-            return lax.platform_dependent(qp, start, cpu=kernel, default=rounds_path)
-        # float32, warm: the round first (on the kernel's rougher float32 answers the arm's SQP
-        # missed its step tolerance), then on a CPU the kernel.
-        d, s, first, chk = _active_set_iter.first_round(qp, start[1], start[2], tol)
-        more = lambda qp, start: _active_set_iter.more_rounds(d, s, first, chk, rounds, fraction)[0]  # noqa: E731
-        return then(first, lambda: lax.platform_dependent(qp, start, cpu=kernel, default=more))
+    def native(qp, start):
+        # The kernel, then (same call) the C++ interior point method; it starts cold.
+        return _native_qp.solve(qp, tol, stages=_native_qp.KERNEL_THEN_IPM, ipm_max_iter=max_iter)
 
     @jax.custom_batching.custom_vmap
     def run(qp, start):
+        if native_cpu:
+            if not _warm_round_first(qp, not cold):
+                # In float64 a warm round before the kernel cost the bench loop's warm solves
+                # about twice the kernel alone (a second factorization for the convexity
+                # proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
+                return native(qp, start)
+            # float32, warm: the round first (on the kernel's rougher float32 answers the
+            # arm's SQP missed its step tolerance), then the native call.
+            first = _active_set_iter.first_round(qp, start[1], start[2], tol)[2]
+            return then(first, lambda: native(qp, start))
         if cold and not small:
             return ipm(qp, start)
-        return then(before_ipm(qp, start), lambda: ipm(qp, start))
+        return then(rounds_path(qp, start), lambda: ipm(qp, start))
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
-        # Chosen at trace time (as `select_method` describes it): a `platform_dependent` here
-        # would trace the interior point method twice.
-        if _native_qp.usable(qp) and small and jax.default_backend() == "cpu":
-            out = _rejected.first_then_rejected(kernel, ipm, (qp, start), in_axes)
-        else:  # the interior point method for every member
-            out = jax.vmap(ipm, in_axes=in_axes)(qp, start)
+        # Chosen at trace time (as `select_method` describes it).
+        body = native if native_cpu else ipm
+        out = jax.vmap(body, in_axes=in_axes)(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(qp, start)
