@@ -219,8 +219,10 @@ struct InteriorPoint {
     for (int64_t i = 0; i < p; ++i) {
       s[i] = has[i] ? std::max(Az[i] - lo[i], 1.0) : 1.0;
       s[p + i] = has[p + i] ? std::max(hi[i] - Az[i], 1.0) : 1.0;
-      lam[i] = has[i] ? 1.0 : 0.0;
-      lam[p + i] = has[p + i] ? 1.0 : 0.0;
+      // s lam = 1 on every side: a far (loose) bound starts with a small multiplier, not
+      // with a complementarity product of its distance.
+      lam[i] = has[i] ? 1.0 / s[i] : 0.0;
+      lam[p + i] = has[p + i] ? 1.0 / s[p + i] : 0.0;
       ye[i] = 0;
     }
     std::fill(dz.begin(), dz.end(), 0.0);
