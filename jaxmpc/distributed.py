@@ -52,9 +52,9 @@ def shard_batched(fn: Callable, mesh: Mesh, batched: Sequence[bool]) -> Callable
     `mesh` and the rest replicated; outputs stay split along their leading axis.
 
     Each device runs `fn` on its own rows (`jax.shard_map`), so nothing is communicated: a
-    batched rule that looks across its batch (the QP's second pass over rejected members,
-    `solvers/_rejected.py`, a sort and a gather over the batch) sees that device's rows only
-    (jitted with the batch split instead, XLA's partitioner made that pass communicate).
+    batched rule that looks across its batch (the compacting loop of `jaxmpc.compacting`, a
+    sort and a gather over the batch) sees that device's rows only (jitted with the batch
+    split instead, XLA's partitioner made such a pass communicate).
 
     The batch size must be a multiple of the number of devices (`pad_to_multiple` helps).
     Where `mesh` spans several processes, a batched argument is either already split over it

@@ -284,6 +284,10 @@ def test_cpp_certificates_equal_the_jax_ones(dtype):
             lo[0], hi[0] = np.abs(C[0]) @ np.maximum(-lo[m:], hi[m:]) + 1.0, np.inf
             y = -np.eye(m + n)[0] * 10.0 ** rng.uniform(-3, 3)
             y += (t % 8 == 4) * 1e-3 * rng.normal(size=m + n)  # perturbed: either answer
+            if t % 16 == 8:  # plus mass on an infinite side: no certificate
+                hi[1], y[1] = np.inf, 0.5 * abs(y[0])
+            if t % 16 == 0:  # variable j unboxed with (A'y)_j != 0: no certificate
+                lo[m + j] = -np.inf
         elif kind == 1:  # variable j in no row, not in H, open above, lowering the cost
             C[:, j], H[j, :], H[:, j], g[j], hi[m + j] = 0.0, 0.0, 0.0, -1.0, np.inf
             d = np.eye(n)[j] * 10.0 ** rng.uniform(-3, 3)

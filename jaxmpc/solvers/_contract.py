@@ -50,8 +50,10 @@ class QPSolution(NamedTuple):
         ``(z, y, y_box)`` passed the acceptance test (`jaxmpc.solvers.accept`); where
         PRIMAL_INFEASIBLE, ``y, y_box`` are a checked Farkas certificate; where
         DUAL_INFEASIBLE, ``z`` is a checked unbounded ray.
-      iterations: int32 scalar, the method's iterations (interior point or ADMM; 0 for an
-        active-set or kernel answer).
+      iterations: int32 scalar, the method's iterations: interior point or ADMM iterations,
+        the sides the native kernel added (plus its C++ interior point iterations where that
+        ran, ``"auto"`` on a CPU), 0 for an answer of the JAX active-set rounds of ``"auto"``
+        (``"active_set"``: the rounds run).
       primal_residual: scalar, ``max`` constraint violation of ``z`` (inf-norm).
       dual_residual: scalar, ``||H z + g + C'y + y_box||_inf``.
     """
@@ -75,7 +77,7 @@ class MethodResult(NamedTuple):
       y: (p,) multipliers of ``[C; I]`` (``p = m + n``); the Farkas ray where
         PRIMAL_INFEASIBLE.
       status: int32, a `QPStatus` code.
-      iterations: int32, the method's iterations (0 for an active-set answer).
+      iterations: int32, the method's iterations (`QPSolution.iterations`).
       primal_residual, dual_residual: scalars as in `QPSolution`.
       act_lo, act_hi: (p,) 1.0 on the active lower / upper sides (equality rows: both).
     """

@@ -1,8 +1,20 @@
-"""The native dual active-set kernel (`jaxmpc.native`, ``src/dual_active_set*``) as a method of
-:func:`jaxmpc.solve_qp`. The kernel ends with the acceptance test of every method, written
-again in C++ (``src/qp_check.h``, the formulas of :func:`._acceptance.accept`; the two are
-compared in ``tests/test_native.py``), and its Cholesky factorization of ``H`` is the
-convexity proof; so a wrong or unfinished kernel answer is never SOLVED."""
+"""The native solvers (`jaxmpc.native`) as methods of :func:`jaxmpc.solve_qp`: the dual
+active-set kernel (``src/dual_active_set*``, ``method="native"``) and, behind it in the same
+FFI call, the C++ interior point method (``src/interior_point.h``, target ``qp_solve``; the
+CPU's ``method="auto"``).
+
+Both end with the acceptance test of every method, written again in C++ (``src/qp_check.h``,
+the formulas of :func:`._acceptance.accept`; the two are compared in
+``tests/test_native.py``); the kernel's Cholesky factorization of ``H`` is its convexity
+proof, the interior point method applies the rule of :func:`._acceptance.is_convex`, and its
+infeasibility statuses pass C++ copies of the certificate tests (``src/qp_certificate.h``,
+compared with the JAX ones in ``tests/test_native_ipm.py``). So a wrong or unfinished answer
+is never SOLVED, and an infeasibility status always has its checked ray.
+
+Measured (`benchmarks/qp_hard.py`, ``tests/test_native_ipm.py``): the C++ method solves the
+hard-instance generator's float32 problems as well as its float64 ones (it computes in
+double), where the JAX interior point method ends many float32 ones at MAX_ITER; so no JAX
+fallback is kept for float32 on a CPU."""
 
 from __future__ import annotations
 

@@ -54,16 +54,26 @@ The methods (``method=``; the result of each is a `_contract.MethodResult`, turn
   most ``ActiveSetOptions.warm_rounds``, cold from the equality rows at most ``cold_rounds``;
   ``iterations`` counts rounds.
 * ``"native"`` (:mod:`._native_qp`): the C++ Goldfarb-Idnani dual active-set kernel (CPU; needs
-  ``H`` positive definite: the condensed OCP's is, ``R > 0``).
+  ``H`` positive definite: the condensed OCP's is, ``R > 0``); ``iterations`` counts the
+  sides it added.
 * ``"admm"`` (:mod:`.admm`): OSQP-style ADMM of matrix-vector products, for large batches on a
   GPU.
-* ``"auto"`` (default): the rule of `select_method`, one problem at a time: on a CPU the
-  kernel (elsewhere the warm start's own round and more rounds), then the interior point
-  method, each behind a ``lax.cond`` on the previous stage's acceptance. Under ``vmap`` (its
-  own rule, ``custom_vmap``): on a CPU one kernel call for the batch (over the kernel
-  library's threads, `jaxmpc.native.set_threads`), then the interior point method on the
-  members it left unaccepted only (:mod:`._rejected`); elsewhere the interior point method
-  for every member.
+* ``"auto"`` (default): the rule of `select_method`. On a CPU with the kernels (``n <=
+  cold_max_n``): one FFI call, the kernel and, where its answer is not accepted, a C++
+  primal-dual interior point method in the same call (``native/src/interior_point.h``:
+  Mehrotra predictor-corrector on the Ruiz-equilibrated problem, regularized normal
+  equations with iterative refinement, a polish on the guessed active set; computed in
+  double also for float32 data, then tested in the data's dtype; it starts cold), which
+  reports every status of the contract with the C++ certificate tests
+  (``native/src/qp_certificate.h``); one problem or a vmapped batch (over the kernel
+  library's threads, `jaxmpc.native.set_threads`). No JAX interior point method is in that
+  program: XLA's CPU runtime sets up the buffers of every operation of an executable at each
+  call, taken branch or not, and the fallback behind an untaken ``lax.cond`` cost each cold
+  solve about 70 us (README, "A regression"). ``iterations``: the sides the kernel added
+  plus the interior point iterations (`jaxmpc.native.ipm_solves` counts the latter's
+  solves). Elsewhere the warm start's own round and more rounds, then the JAX interior point
+  method, each behind a ``lax.cond`` on the previous stage's acceptance; under ``vmap`` (its
+  own rule, ``custom_vmap``) the JAX interior point method for every member.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
