@@ -268,7 +268,7 @@ def test_kernel_float32():
 def test_kernel_is_lowered_for_the_cpu_only():
     qp = to_qp(ocp_qps(1), 0)
     traced = jax.jit(solve_qp).trace(qp)
-    name = native.target("dual_active_set", np.float64)
+    name = native.target("qp_solve", np.float64)  # the kernel, then the C++ IPM
     assert name in traced.lower().as_text()
     assert name not in traced.lower(lowering_platforms=("cuda",)).as_text()
 

@@ -58,22 +58,13 @@ The methods (``method=``; the result of each is a `_contract.MethodResult`, turn
   sides it added.
 * ``"admm"`` (:mod:`.admm`): OSQP-style ADMM of matrix-vector products, for large batches on a
   GPU.
-* ``"auto"`` (default): the rule of `select_method`. On a CPU with the kernels (``n <=
-  cold_max_n``): one FFI call, the kernel and, where its answer is not accepted, a C++
-  primal-dual interior point method in the same call (``native/src/interior_point.h``:
-  Mehrotra predictor-corrector on the Ruiz-equilibrated problem, regularized normal
-  equations with iterative refinement, a polish on the guessed active set; computed in
-  double also for float32 data, then tested in the data's dtype; it starts cold), which
-  reports every status of the contract with the C++ certificate tests
-  (``native/src/qp_certificate.h``); one problem or a vmapped batch (over the kernel
-  library's threads, `jaxmpc.native.set_threads`). No JAX interior point method is in that
-  program: XLA's CPU runtime sets up the buffers of every operation of an executable at each
-  call, taken branch or not, and the fallback behind an untaken ``lax.cond`` cost each cold
-  solve about 70 us (README, "A regression"). ``iterations``: the sides the kernel added
-  plus the interior point iterations (`jaxmpc.native.ipm_solves` counts the latter's
-  solves). Elsewhere the warm start's own round and more rounds, then the JAX interior point
-  method, each behind a ``lax.cond`` on the previous stage's acceptance; under ``vmap`` (its
-  own rule, ``custom_vmap``) the JAX interior point method for every member.
+* ``"auto"`` (default): the rule of `select_method`. On a CPU with the kernels: one FFI call
+  (one problem or a vmapped batch), the kernel and, where it is not accepted, a C++ interior
+  point method (:mod:`._native_qp`; cold, in double also for float32 data, every status of
+  the contract): no JAX interior point method in the program (XLA's CPU runtime costs every
+  operation of an executable at each call, branch taken or not: README, "A regression").
+  Elsewhere the warm round and more rounds, then the JAX interior point method, each behind
+  a ``lax.cond``; under ``vmap`` the JAX interior point method for every member.
 
 Differentiation. ``z``, ``y`` and ``y_box`` carry a ``jax.custom_jvp`` (hence also reverse mode
 by transposition) from implicit differentiation of the KKT conditions of the active set at the
@@ -228,20 +219,16 @@ def select_method(qp: QP, warm_start: QPSolution | None = None, options=None) ->
        ``n <= cold_max_n``: ``"native"``, warm start or not in float64 (the kernel's Cholesky
        factorization is its convexity proof; a warm round before it cost more than it saved),
        after the warm round (below) in float32; then ``"native_ipm"``, the C++ interior point
-       method, inside the kernel's own FFI call (no JAX interior point method in the program:
-       XLA's CPU runtime costs every operation of an executable at each call, branch taken or
-       not);
+       method, in the kernel's own FFI call (no JAX interior point method in the program);
     2. elsewhere, with a warm start, ``"warm_round"``: one active-set round on its active set,
        then ``"active_set"`` (more rounds, from the warm set or, cold and ``n <=
        cold_max_n``, from the equality rows);
     3. ``"ipm"``, the JAX interior point method (where no ``"native_ipm"`` ran before it).
 
-    Only the interior point methods report infeasibility. Under ``jax.vmap`` the rule is
-    ``["native", "native_ipm"]`` on a CPU with the kernels (and ``n <= cold_max_n``): one
-    call for the batch, over the kernel library's threads; elsewhere ``["ipm"]`` (a
-    ``lax.cond`` with a batched predicate runs both branches: a stage before it would cost
-    every member its time). Call it to see what a solve will run; shapes and dtype decide it,
-    never values.
+    Only the interior point methods report infeasibility. Under ``jax.vmap``: ``["native",
+    "native_ipm"]`` on a CPU with the kernels (one call for the batch, over the kernel
+    library's threads), elsewhere ``["ipm"]`` (a ``lax.cond`` with a batched predicate runs
+    both branches). Shapes and dtype decide it, never values.
     """
     opts = ActiveSetOptions() if options is None else options
     n = jnp.shape(qp.g)[0]
@@ -358,18 +345,14 @@ def _cold_start(qp: QP):
 
 
 def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions) -> MethodResult:
-    """The rule of `select_method`, one problem at a time. On a CPU with the kernels one FFI
-    call: the active-set kernel and, where it is not accepted, the C++ interior point method
-    (after a warm start's round behind a ``lax.cond`` in float32). Elsewhere the JAX stages,
-    each behind a ``lax.cond`` on the previous stage's acceptance, then the JAX interior point
-    method behind one more. The batched rule (``custom_vmap``): on a CPU the same one call for
-    the batch; elsewhere the JAX interior point method."""
+    """The rule of `select_method`: on a CPU with the kernels one native call (after a warm
+    round behind a ``lax.cond`` in float32), one problem or the batch; elsewhere the JAX
+    stages, each behind a ``lax.cond``, or (``custom_vmap``) the JAX interior point method."""
     cold = warm is None
     start = _cold_start(qp) if cold else warm
     rounds = opts.cold_rounds if cold else opts.warm_rounds
     fraction = _active_set_iter.COLD_FRACTION if cold else _active_set_iter.WARM_FRACTION
     small = qp.g.shape[0] <= opts.cold_max_n
-    native_cpu = _native_cpu(qp, small)
 
     def ipm(qp, start):
         return _ipm.solve_method(qp, None if cold else start, max_iter, tol)
@@ -386,27 +369,31 @@ def _solve_auto(qp: QP, warm, max_iter: int, tol: float, opts: ActiveSetOptions)
         # The kernel, then (same call) the C++ interior point method; it starts cold.
         return _native_qp.solve(qp, tol, stages=_native_qp.KERNEL_THEN_IPM, ipm_max_iter=max_iter)
 
-    @jax.custom_batching.custom_vmap
-    def run(qp, start):
-        if native_cpu:
-            if not _warm_round_first(qp, not cold):
-                # In float64 a warm round before the kernel cost the bench loop's warm solves
-                # about twice the kernel alone (a second factorization for the convexity
-                # proof, which the kernel's own Cholesky gives; `benchmarks/bench.py`).
-                return native(qp, start)
-            # float32, warm: the round first (on the kernel's rougher float32 answers the
-            # arm's SQP missed its step tolerance), then the native call.
-            first = _active_set_iter.first_round(qp, start[1], start[2], tol)[2]
-            return then(first, lambda: native(qp, start))
+    def native_path(qp, start):
+        if not _warm_round_first(qp, not cold):  # float64: a warm round first cost the
+            return native(qp, start)  # bench loop's warm solves twice the kernel alone
+        # float32, warm: the round first (on the kernel's rougher float32 answers the arm's
+        # SQP missed its step tolerance), then the native call.
+        first = _active_set_iter.first_round(qp, start[1], start[2], tol)[2]
+        return then(first, lambda: native(qp, start))
+
+    def jax_path(qp, start):
         if cold and not small:
             return ipm(qp, start)
         return then(rounds_path(qp, start), lambda: ipm(qp, start))
+
+    @jax.custom_batching.custom_vmap
+    def run(qp, start):
+        if not (_native_qp.usable(qp) and small):
+            return jax_path(qp, start)
+        # Chosen per platform when lowered: the CPU's program holds the native call alone.
+        return lax.platform_dependent(qp, start, cpu=native_path, default=jax_path)
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, qp, start):
         in_axes = jax.tree.map(lambda b: 0 if b else None, tuple(in_batched))
         # Chosen at trace time (as `select_method` describes it).
-        body = native if native_cpu else ipm
+        body = native if _native_cpu(qp, small) else ipm
         out = jax.vmap(body, in_axes=in_axes)(qp, start)
         return out, jax.tree.map(lambda _: True, out)
 
