@@ -46,9 +46,11 @@ struct IpmConstants {
   static constexpr double prox_polish = 1e-9;
   static constexpr double weak = 100.0;      // s^2 <= weak mu: weakly active (polish)
   static constexpr double step = 0.99;       // fraction to the boundary
+  static constexpr double d_fallback = 1e8;  // cap of lam / s where a step broke down
+  static constexpr double reg_fallback = 1e-8;  // and the regularization then
   static constexpr double tol_loose = 1e-6;  // polishes are tried below this residual
   static constexpr double start_bound = 1e4; // sides beyond: left out of the start projection
-  static constexpr int polish_solves = 4;
+  static constexpr int polish_solves = 8;
   static constexpr int max_polish = 8;  // polish factorizations of one solve
 };
 
@@ -66,7 +68,7 @@ struct InteriorPoint {
   std::vector<T> zt, yt, work_t;
   std::vector<double> work;
   CheckWork<T> check;
-  double scale_H = 1, mu = 0;
+  double scale_H = 1, mu = 0, mu_polished = 0;
   int64_t n_sides = 0;
   bool quadratic = false;
   Verdict<T> verdict;
@@ -265,8 +267,9 @@ struct InteriorPoint {
     return a;
   }
 
-  // One Newton solve for the complementarity targets rc (2p) -> dz, ds, dlam.
-  void newton(const std::vector<double>& rc) {
+  // One Newton solve for the complementarity targets rc (2p) -> dz, ds, dlam (the matrix
+  // factored with the shift `eps`).
+  void newton(const std::vector<double>& rc, double eps) {
     for (int64_t i = 0; i < p; ++i) {
       double wi = 0;
       if (has[i]) wi += (rc[i] + lam[i] * r[i]) / s[i];
@@ -278,7 +281,7 @@ struct InteriorPoint {
     for (int64_t k = 0; k < n; ++k) x[k] = -r_d[k] - x[k];
     std::vector<double>& b = work;
     b.assign(x.begin(), x.end());
-    solve(b.data(), dz.data(), reg());
+    solve(b.data(), dz.data(), eps);
     A_mul(dz.data(), Adz.data());
     for (int64_t i = 0; i < p; ++i) {
       ds[i] = has[i] ? Adz[i] + r[i] : 0.0;
@@ -288,18 +291,22 @@ struct InteriorPoint {
   }
 
   // A Mehrotra predictor-corrector step; false where it went non-finite (nothing changed).
-  bool step() {
+  // `fallback`: lam / s capped lower and the matrix shifted more (the step is redone so where
+  // the factorization of a degenerate optimum broke down).
+  bool step(bool fallback = false) {
+    const double d_cap = fallback ? K::d_fallback * scale_H : K::d_max;
+    const double eps = fallback ? K::reg_fallback * scale_H : reg();
     for (int64_t i = 0; i < p; ++i) {
       double d = 0;
-      if (has[i]) d += std::min(lam[i] / s[i], K::d_max);
-      if (has[p + i]) d += std::min(lam[p + i] / s[p + i], K::d_max);
+      if (has[i]) d += std::min(lam[i] / s[i], d_cap);
+      if (has[p + i]) d += std::min(lam[p + i] / s[p + i], d_cap);
       if (eq[i]) d = d_eq();
       D[i] = d;
     }
-    factor(reg());
+    factor(eps);
     std::vector<double> rc(2 * p);
     for (int64_t k = 0; k < 2 * p; ++k) rc[k] = has[k] ? s[k] * lam[k] : 0.0;
-    newton(rc);
+    newton(rc, eps);
     double ap = max_step(s, ds, has), ad = max_step(lam, dlam, has);
     if (quadratic) ap = ad = std::min(ap, ad);
     double mu_aff = 0;
@@ -310,7 +317,7 @@ struct InteriorPoint {
     ds_aff = ds, dlam_aff = dlam;
     for (int64_t k = 0; k < 2 * p; ++k)
       rc[k] = has[k] ? s[k] * lam[k] + ds_aff[k] * dlam_aff[k] - sigma * mu : 0.0;
-    newton(rc);
+    newton(rc, eps);
     ap = max_step(s, ds, has), ad = max_step(lam, dlam, has);
     if (quadratic) ap = ad = std::min(ap, ad);
     ap *= K::step, ad *= K::step;
@@ -415,8 +422,9 @@ struct InteriorPoint {
   // where an answer passed the test (z, y are then it). `budget`: factorizations left.
   bool polish(T tol, int64_t& budget) {
     guess_active();
-    if (act == act_prev) return false;
-    act_prev = act;
+    // The same set again only from an iterate much closer to the optimum.
+    if (act == act_prev && mu > 1e-2 * mu_polished) return false;
+    act_prev = act, mu_polished = mu;
     std::vector<double> xp;
     while (budget > 0) {
       --budget;
@@ -456,7 +464,7 @@ struct InteriorPoint {
     for (int64_t it = 0;; ++it) {
       *iterations = it;
       const double gate = residuals();
-      if (gate <= double(tol) && accepted(z.data(), y.data(), tol)) {
+      if (gate <= 10.0 * double(tol) && accepted(z.data(), y.data(), tol)) {
         status = SOLVED;
         break;
       }
@@ -479,7 +487,7 @@ struct InteriorPoint {
           return DUAL_INFEASIBLE;
         }
       }
-      if (it >= max_iter || !step()) break;
+      if (it >= max_iter || !(step() || step(true))) break;
     }
     unscale(z.data(), y.data());
     for (int64_t k = 0; k < n; ++k) z_out[k] = zt[k];
