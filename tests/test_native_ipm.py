@@ -8,6 +8,8 @@ the JAX certificate test on the returned ray. One vmapped call per dtype and sha
 compile)."""
 
 import functools
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ from jaxmpc.solvers import (
     QP,
     QPStatus,
     accept,
+    dtype_settings,
     dual_certificate,
     floor_tol,
     is_convex,
@@ -342,3 +345,15 @@ def test_auto_on_a_cpu_is_one_native_call():
     assert int(sol.status) == QPStatus.SOLVED and int(sol.iterations) > 0
     assert jaxmpc.native.ipm_solves() == before + 1
     np.testing.assert_allclose(float(sol.z[0] + sol.z[1]), 1.5, atol=1e-8)
+
+
+def test_cpp_constants_equal_the_settings():
+    """The certificate tolerance and the convexity shift of ``src/qp_certificate.h`` are
+    `jaxmpc.solvers.settings`' (float64 and float32)."""
+    text = (Path(native.__file__).parent / "src" / "qp_certificate.h").read_text()
+    for name in ("eps_inf", "convex_shift"):
+        pattern = rf"{name}\(\) {{\s*return sizeof\(T\) >= 8 \? T\(([^)]+)\) : T\(([^)]+)\);"
+        found = re.search(pattern, text)
+        assert found, name
+        f64, f32 = (getattr(dtype_settings(d), name) for d in (jnp.float64, jnp.float32))
+        assert (float(found[1]), float(found[2])) == (f64, f32), name
