@@ -28,6 +28,7 @@ HEADERS = [
     "jaxmpc/native/src/dense_cholesky.h",
     "jaxmpc/native/src/dual_active_set.h",
     "jaxmpc/native/src/interior_point.h",
+    "jaxmpc/native/src/ipm_system.h",
     "jaxmpc/native/src/qp_certificate.h",
     "jaxmpc/native/src/qp_check.h",
     "jaxmpc/native/src/qp_status.h",

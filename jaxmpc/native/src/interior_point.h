@@ -27,7 +27,7 @@
 #include <limits>
 #include <vector>
 
-#include "dense_cholesky.h"
+#include "ipm_system.h"
 #include "qp_certificate.h"
 #include "qp_check.h"
 #include "qp_status.h"
@@ -41,7 +41,6 @@ struct IpmConstants {
   static constexpr double reg = 1e-10;       // static regularization of the matrix
   static constexpr double d_eq = 1e8;        // proximal weight of equality rows
   static constexpr double d_max = 6.7e23;    // cap of lam / s (eps^-1.5)
-  static constexpr double pivot_floor = 1e-14;  // relative to the largest diagonal
   static constexpr double rho_polish = 1e4;  // polish penalty
   static constexpr double prox_polish = 1e-9;
   static constexpr double weak = 100.0;      // s^2 <= weak mu: weakly active (polish)
@@ -55,15 +54,14 @@ struct IpmConstants {
 };
 
 template <typename T>
-struct InteriorPoint {
+struct InteriorPoint : ReducedSystem {
   using K = IpmConstants;
-  int64_t n = 0, m = 0, p = 0;
   const T *Ho = nullptr, *go = nullptr, *Co = nullptr, *loo = nullptr, *hio = nullptr;
-  std::vector<double> H, g, C, lo, hi;  // the scaled problem
+  std::vector<double> lo, hi;  // the scaled problem's bounds (H, g, C: ReducedSystem)
   Scaling sc;
   std::vector<char> has, eq;  // has (2p): finite inequality side (lower sides first); eq (p)
   std::vector<double> z, dz, s, lam, ye, y;  // s, lam (2p)
-  std::vector<double> target, M, Az, Adz, r_d, r, r_e, D, w, rhs, x, t, ds, dlam, ds_aff, dlam_aff, yk;
+  std::vector<double> target, Az, Adz, r_d, r, r_e, x, ds, dlam, ds_aff, dlam_aff, yk;
   std::vector<char> act, act_prev;  // (2p) active sides of the last polish
   std::vector<T> zt, yt, work_t;
   std::vector<double> work;
@@ -124,74 +122,6 @@ struct InteriorPoint {
     for (auto* v : {&s, &lam, &r, &ds, &dlam, &ds_aff, &dlam_aff}) v->assign(2 * p, 0.0);
     act.assign(2 * p, 0), act_prev.assign(2 * p, 2);
     M.resize(n * n);
-  }
-
-  // ---- products ------------------------------------------------------------------------
-
-  void A_mul(const double* v, double* out) const {
-    for (int64_t i = 0; i < m; ++i) {
-      const double* c = &C[i * n];
-      double acc = 0;
-#pragma omp simd reduction(+ : acc)
-      for (int64_t j = 0; j < n; ++j) acc += c[j] * v[j];
-      out[i] = acc;
-    }
-    for (int64_t j = 0; j < n; ++j) out[m + j] = v[j];
-  }
-
-  // out = A' v (+ out where `add`).
-  void At_mul(const double* v, double* out, bool add = false) const {
-    for (int64_t j = 0; j < n; ++j) out[j] = (add ? out[j] : 0.0) + v[m + j];
-    for (int64_t i = 0; i < m; ++i) {
-      const double vi = v[i];
-      if (vi == 0) continue;
-      const double* c = &C[i * n];
-      for (int64_t j = 0; j < n; ++j) out[j] += c[j] * vi;
-    }
-  }
-
-  void H_mul(const double* v, double* out) const {
-    for (int64_t i = 0; i < n; ++i) {
-      const double* h = &H[i * n];
-      double acc = 0;
-#pragma omp simd reduction(+ : acc)
-      for (int64_t j = 0; j < n; ++j) acc += h[j] * v[j];
-      out[i] = acc;
-    }
-  }
-
-  // ---- the one matrix ------------------------------------------------------------------
-
-  // L of M = H + C' diag(W_C) C + diag(W_box + eps) (W = D), in M.
-  void factor(double eps) {
-    for (int64_t i = 0; i < n; ++i)
-      for (int64_t j = 0; j <= i; ++j) M[i * n + j] = H[i * n + j];
-    for (int64_t r_ = 0; r_ < m; ++r_) {
-      const double d = D[r_];
-      if (d == 0) continue;
-      const double* c = &C[r_ * n];
-      for (int64_t i = 0; i < n; ++i) {
-        const double ci = d * c[i];
-        if (ci == 0) continue;
-        double* mi = &M[i * n];
-        for (int64_t j = 0; j <= i; ++j) mi[j] += ci * c[j];
-      }
-    }
-    for (int64_t i = 0; i < n; ++i) M[i * n + i] += D[m + i] + eps;
-    cholesky_floored(n, M.data(), K::pivot_floor);
-  }
-
-  // x = M^-1 b with one step of iterative refinement against M applied as H + A'DA + eps.
-  void solve(const double* b, double* out, double eps) {
-    for (int64_t k = 0; k < n; ++k) out[k] = b[k];
-    cholesky_solve(n, M.data(), out);
-    H_mul(out, t.data());
-    A_mul(out, w.data());
-    for (int64_t i = 0; i < p; ++i) w[i] *= D[i];
-    At_mul(w.data(), t.data(), true);
-    for (int64_t k = 0; k < n; ++k) rhs[k] = b[k] - t[k] - eps * out[k];
-    cholesky_solve(n, M.data(), rhs.data());
-    for (int64_t k = 0; k < n; ++k) out[k] += rhs[k];
   }
 
   // ---- iterate -------------------------------------------------------------------------
