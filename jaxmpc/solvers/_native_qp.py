@@ -11,8 +11,9 @@ infeasibility statuses pass C++ copies of the certificate tests (``src/qp_certif
 compared with the JAX ones in ``tests/test_native_ipm.py``). So a wrong or unfinished answer
 is never SOLVED, and an infeasibility status always has its checked ray.
 
-Measured (`benchmarks/qp_hard.py`, ``tests/test_native_ipm.py``): the C++ method solves the
-hard-instance generator's float32 problems as well as its float64 ones (it computes in
+Measured (``python benchmarks/qp_hard.py --method auto``, ``benchmarks/results/qp_hard-auto.md``
+against ``qp_hard-auto-4a633b7.md``, the kernel then the JAX method): the C++ method answers
+the hard-instance generator's float32 problems as well as its float64 ones (it computes in
 double), where the JAX interior point method ends many float32 ones at MAX_ITER; so no JAX
 fallback is kept for float32 on a CPU."""
 

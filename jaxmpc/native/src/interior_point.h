@@ -88,7 +88,8 @@ struct InteriorPoint : ReducedSystem {
   void setup() {
     H.resize(n * n), g.resize(n), C.resize(m * n), lo.resize(p), hi.resize(p);
     for (int64_t i = 0; i < n; ++i)
-      for (int64_t j = 0; j < n; ++j) H[i * n + j] = 0.5 * (double(Ho[i * n + j]) + double(Ho[j * n + i]));
+      for (int64_t j = 0; j < n; ++j)
+        H[i * n + j] = 0.5 * (double(Ho[i * n + j]) + double(Ho[j * n + i]));
     for (int64_t k = 0; k < n; ++k) g[k] = go[k];
     for (int64_t k = 0; k < m * n; ++k) C[k] = Co[k];
     equilibrate(n, m, H.data(), g.data(), C.data(), sc, work);

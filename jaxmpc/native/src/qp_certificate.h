@@ -84,7 +84,8 @@ bool primal_certificate(int64_t n, int64_t m, const T* C, const T* lo, const T* 
     weight += (fin_hi ? std::fabs(hi[i]) : T(0)) * y_hi + (fin_lo ? std::fabs(lo[i]) : T(0)) * y_lo;
     if (i < m) {
       const T* c = C + i * n;
-      for (int64_t j = 0; j < n; ++j) Aty[j] += c[j] * w, absA_y[j] += std::fabs(c[j]) * std::fabs(w);
+      for (int64_t j = 0; j < n; ++j)
+        Aty[j] += c[j] * w, absA_y[j] += std::fabs(c[j]) * std::fabs(w);
     } else {
       Aty[i - m] += w;
       absA_y[i - m] += std::fabs(w);

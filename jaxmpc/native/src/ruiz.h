@@ -49,7 +49,8 @@ inline void equilibrate(int64_t n, int64_t m, const double* H, const double* g, 
   double h_col = 0, g_max = 0;
   for (int64_t j = 0; j < n; ++j) {
     double c = 0;
-    for (int64_t i = 0; i < n; ++i) c = std::max(c, std::fabs(H[i * n + j]) * sc.col[i] * sc.col[j]);
+    for (int64_t i = 0; i < n; ++i)
+      c = std::max(c, std::fabs(H[i * n + j]) * sc.col[i] * sc.col[j]);
     h_col += c;
     g_max = std::max(g_max, std::fabs(sc.col[j] * g[j]));
   }
