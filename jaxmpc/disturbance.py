@@ -37,7 +37,7 @@ from . import _checks as checks
 from .linearize import linearize_trajectory
 from .mpc import cold_guess, linearize_guess, shift_guess
 from .ocp import Prediction
-from .problem import Problem, _value
+from .problem_record import Problem, bound_value
 from .spec import check_delay
 from .sqp import solve_nonlinear_ocp
 from .tracing import _hashable
@@ -176,7 +176,7 @@ def largest_disturbance(
         parts.append("the reference's first and last rows (not the closed loop's start: pass x0)")
     values = np.asarray(values, np.float64)
     eta_w_max = float(np.min(values))
-    mismatch = float(_value(problem.mismatch))
+    mismatch = float(bound_value(problem.mismatch))
     return DisturbanceBound(
         eta_w_max,
         eta_w_max - mismatch,

@@ -33,7 +33,7 @@ parameters, `model_params`); `nx`, `nu` are the lengths of the state and input b
 """
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -49,29 +49,10 @@ from .bounds import (
     mismatch_bound,
     probe_linear_rows,
 )
+from .disturbance import check_disturbance, largest_disturbance
+from .problem_record import Problem, bound_value
 from .spec import MPCParams, MPCSpec, check_delay
 from .terminal import TERMINALS, choose_terminal
-
-
-class Problem(NamedTuple):
-    """What `setup` returns. `spec`, `params`: the MPC problem; `terminal`: the terminal
-    taken (`terminal.TERMINALS`); `eta_1`: the disturbance bound; `mismatch`, `eta_H`,
-    `curvature`: the bounds used (floats or `(3,)`; `EstimatedBound` where sampled); `label`:
-    `"estimated"` if any bound was sampled, else `"given"`; `u_safe: (nu,)`; `box`: the box
-    the bounds hold on; `bound`: the `disturbance.DisturbanceBound` `setup` estimated where it
-    was given a `delay` (else `None`), which `with_disturbance` checks `eta_1` against."""
-
-    spec: MPCSpec
-    params: MPCParams
-    terminal: str
-    eta_1: float
-    mismatch: Any
-    eta_H: Any
-    curvature: Any
-    label: str
-    u_safe: np.ndarray
-    box: Box
-    bound: Any = None
 
 
 def setup(
@@ -135,14 +116,7 @@ def setup(
     bounds += [_vector(n, v) for n, v in (("u_lower", u_lower), ("u_upper", u_upper))]
     nx, nu = bounds[0].shape[0], bounds[2].shape[0]
     check_problem(bounds, Q, R, horizon, delta, eta_1, bound_samples, seed, nx, nu)
-    if not isinstance(strict, bool):
-        raise TypeError(f"strict: expected a bool, got {strict!r}")
-    if x0 is not None and delay is None:
-        raise ValueError("x0: given without delay; pass delay= to estimate the bound from x0")
-    if delay is not None:
-        check_delay(delay, horizon)
-    if x0 is not None:
-        checks.finite("x0", checks.as_array("x0", x0, shape=(nx,)))
+    _check_bound_arguments(delay, x0, strict, horizon, nx)
     x_ref = _reference("x_ref", x_ref, nx)
     u_safe = _safe_input(u_safe, bounds, nu)
     u_ref = _reference("u_ref", u_safe if u_ref is None else u_ref, nu)
@@ -158,45 +132,37 @@ def setup(
     measured = _estimate(
         model, plant_model, mp, box, mismatch, eta_H, curvature, bound_samples, seed
     )
-    mismatch_v, eta_H_v, curvature_v = (_value(b) for b in measured)
+    mismatch_v, eta_H_v, curvature_v = (bound_value(b) for b in measured)
     label = "estimated" if any(isinstance(b, EstimatedBound) for b in measured) else "given"
-    if callable(terminal):
-        name, lqr = "custom", terminal
-    else:
-        name, lqr = choose_terminal(
-            model,
-            cast(x_ref[-1]),
-            cast(u_ref[-1]),
-            mp,
-            cast(Q),
-            cast(R),
-            terminal,
-            terminal_weight,
-        )
+    name, lqr = "custom", terminal
+    if not callable(terminal):
+        ends = (cast(x_ref[-1]), cast(u_ref[-1]), mp, cast(Q), cast(R))
+        name, lqr = choose_terminal(model, *ends, terminal, terminal_weight)
     linear = spec_options.pop("linear_rows", None)
     spec_options.update(_linear_rows(linear, model, plant_model, mp, box, nx, seed))
-    spec = MPCSpec(
-        model=model,
-        horizon=horizon,
-        delta=delta,
-        nx=nx,
-        nu=nu,
-        state_rows=state_rows,
-        lqr=lqr,
-        nonlinear_rows=nonlinear_rows,
-        **spec_options,
-    )
+    sizes = dict(horizon=horizon, delta=delta, nx=nx, nu=nu, state_rows=state_rows)
+    spec = MPCSpec(model=model, lqr=lqr, nonlinear_rows=nonlinear_rows, **sizes, **spec_options)
     values = (eta_1 + mismatch_v, eta_H_v, curvature_v)
     params = _params(mp, Q, R, bounds, x_ref, u_ref, u_safe, values, dtype)
     problem = Problem(spec, params, name, float(eta_1), *measured, label, u_safe, box)
     if delay is None:
         return problem
-    # Here, not at the top: `disturbance` builds on `Problem`.
-    from .disturbance import check_disturbance, largest_disturbance
-
     problem = problem._replace(bound=largest_disturbance(problem, delay, x0=x0))
     check_disturbance(float(eta_1), problem.bound, strict)
     return problem
+
+
+def _check_bound_arguments(delay, x0, strict, horizon: int, nx: int) -> None:
+    """`setup`'s `delay` (`1..horizon`), `x0: (nx,)` finite and only with a delay, `strict`
+    a bool: checked before any bound is sampled."""
+    if not isinstance(strict, bool):
+        raise TypeError(f"strict: expected a bool, got {strict!r}")
+    if x0 is not None and delay is None:
+        raise ValueError("x0: given without delay; pass delay= to estimate the bound from x0")
+    if delay is not None:
+        check_delay(delay, horizon)
+    if x0 is not None:
+        checks.finite("x0", checks.as_array("x0", x0, shape=(nx,)))
 
 
 def _linear_rows(rows, model, plant_model, mp, box, nx: int, seed: int) -> dict:
@@ -242,15 +208,9 @@ def with_disturbance(problem: Problem, eta_1: float, strict: bool = False) -> Pr
     """`problem` with the disturbance bound `eta_1` (`eta_w = eta_1 + mismatch`); warns (or
     raises where `strict`) when `eta_1` is above `problem.bound` (`setup`'s `delay`)."""
     checks.scalar("eta_1", eta_1, 0.0)
-    from .disturbance import check_disturbance  # `disturbance` builds on `Problem`
-
     check_disturbance(float(eta_1), problem.bound, strict)
-    eta_w = jnp.asarray(eta_1 + _value(problem.mismatch), problem.params.eta_w.dtype)
+    eta_w = jnp.asarray(eta_1 + bound_value(problem.mismatch), problem.params.eta_w.dtype)
     return problem._replace(params=problem.params._replace(eta_w=eta_w), eta_1=float(eta_1))
-
-
-def _value(bound):
-    return np.asarray(bound.value if isinstance(bound, EstimatedBound) else bound, np.float64)
 
 
 def _is_float(a) -> bool:

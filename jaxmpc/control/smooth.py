@@ -159,6 +159,30 @@ def empty_tightening(spec: MPCSpec, params, tight) -> jax.Array:
     return empty(params.u_lower, params.u_upper, tight.u_tight) | empty(*x_rows)
 
 
+def _first_plan(spec, params, x0, terminal, plan_from):
+    """The first plan, its status and fallback flag (`init`): OCP 1 solved twice from the
+    cold guess, untightened, then with the tube built along that first plan (the tube
+    `disturbance.largest_disturbance` evaluates; along the cold guess, e.g. a pole left to
+    fall, it is far wider). The second solve starts from the cold guess, not from the
+    untightened plan, which the tightening makes infeasible (on the arm its SQP then stopped
+    short). One `scan`, so the SQP is traced once."""
+    N = spec.horizon
+    no_gap = (x0[None], jnp.zeros((0, spec.nu), x0.dtype))
+    guess = cold_guess(spec, params, x0)
+    K = ancillary_gain(spec, params, x0)
+    zero = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
+    warm = warm_start(zero, guess.us, 0, N)
+    args = (x0, guess, guess.us, no_gap, K, K, warm, jnp.int32(0), params, terminal)
+
+    def attempt(along, untightened):
+        options = dict(untightened=untightened, tube_guess=along)
+        plan, status, fallback, _ = plan_from(*args, first=True, **options)
+        return plan.nominal, (plan, status, fallback)
+
+    last = jax.lax.scan(attempt, guess, jnp.array([True, False]))[1]
+    return jax.tree.map(lambda a: a[-1], last)
+
+
 def smooth_mpc(
     spec: MPCSpec, delay: int, tube: str = "robust", converge: bool = False
 ) -> Controller:
@@ -186,30 +210,11 @@ def smooth_mpc(
         return _plan_from(spec, tube, first or converge, *args, **options)
 
     def init(x0, params):
-        # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP twice
-        # from the cold guess: untightened, then with the tube built along that first plan
-        # (the tube `disturbance.largest_disturbance` evaluates; along the cold guess, e.g. a
-        # pole left to fall, it is far wider). The second solve starts from the cold guess,
-        # not from the untightened plan, which the tightening makes infeasible (on the arm
-        # its SQP then stopped short). One `scan`, so the SQP is traced once.
+        # Offline: the first plan, for x(t_0) itself (no prediction gap), solved by SQP.
         x0 = check_setup(spec, params, x0)
-        no_gap = (x0[None], jnp.zeros((0, spec.nu), x0.dtype))
-        guess = cold_guess(spec, params, x0)
-        K = ancillary_gain(spec, params, x0)
-        zero = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
-        warm = warm_start(zero, guess.us, 0, N)
         t0 = jnp.int32(0)
         terminal = terminal_memo(spec, params, t0)
-
-        def attempt(along, untightened):
-            args = (x0, guess, guess.us, no_gap, K, K, warm, t0, params, terminal.solution)
-            options = dict(untightened=untightened, tube_guess=along)
-            plan, status, fallback, _ = plan_from(*args, first=True, **options)
-            return plan.nominal, (plan, status, fallback)
-
-        passes = jnp.array([True, False])
-        last = jax.lax.scan(attempt, guess, passes)[1]
-        plan, status, fallback = jax.tree.map(lambda a: a[-1], last)
+        plan, status, fallback = _first_plan(spec, params, x0, terminal.solution, plan_from)
         monitor = monitor_init(x0, fallback)
         return SmoothState(t0, plan, plan, status, fallback, monitor, terminal)
 
