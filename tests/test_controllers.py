@@ -9,6 +9,7 @@ import pytest
 from _arm import BATCH, GROUP, HORIZON, STEPS, batched, controller, init, loop, plant, reaching, x0
 from _refs import ipm_ran
 
+import jaxmpc
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
 from jaxmpc.control import smooth_mpc, time_triggered_mpc
@@ -83,6 +84,13 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
             # The first tick re-solves init's problem, warm-started from its exact solution:
             # the active set answers it (on a CPU the kernel), no interior point method runs.
             assert not ran and int(info.iterations) <= 2
+            if jaxmpc.native.available(first.qp.z.dtype):
+                # The kernel's count reaches StepInfo (it was dropped, always 0): a dual
+                # active-set method adds every side active at the solution at least once.
+                active = np.count_nonzero(np.asarray(first.qp.y)) + np.count_nonzero(
+                    np.asarray(first.qp.y_box)
+                )
+                assert active > 0 and int(info.qp_iterations) >= active
             np.testing.assert_allclose(first.plan.us, state.plan.us, atol=1e-7)
             np.testing.assert_allclose(first.qp.z, first.plan.us.reshape(-1), atol=1e-12)
         if name == "smooth":

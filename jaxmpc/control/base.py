@@ -32,8 +32,9 @@ class StepInfo(NamedTuple):
     without a tube; `saturated`: the input was clipped;
     `nonfinite`: the computed input was not finite (zero applied); `iterations`: SQP
     iterations of this sample's solve (1 for the smooth MPC's OCP 2, 0 if no solve);
-    `qp_iterations`: interior point iterations of the last QP of this sample's solve (0 if
-    no solve).
+    `qp_iterations`: iterations of the last QP of this sample's solve (`QPSolution.iterations`:
+    on a CPU with the native kernels the sides the active-set kernel added plus any interior
+    point iterations, elsewhere the JAX method's; 0 if no solve).
 
     Fault flags: `overrun`: the plan due at this sample was not ready (previous plan kept,
     shifted); `measurement_missing`: the measurement was flagged missing or was not finite, and
