@@ -151,10 +151,12 @@ def own_plant(request):
     finally:
         sys.path.remove(str(EXAMPLES))
     horizon, steps, samples = module.QUICK
-    problem = module.make_problem(horizon, samples)
-    bound = largest_disturbance(problem, module.DELAY, x0=module.X0)
+    # setup's own bound (`delay=`, `x0=`): `Problem.bound`, no warning at eta_1 = 0.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DisturbanceWarning)
+        problem = module.make_problem(horizon, samples, delay=module.DELAY, x0=module.X0)
     compiled = common.loops(problem, module.plant(), module.X0, module.DELAY, ("smooth",))
-    return module, common, problem._replace(bound=bound), compiled, steps
+    return module, common, problem, compiled, steps
 
 
 @pytest.mark.parametrize("factor", [0.5, 0.9])
@@ -164,6 +166,9 @@ def test_below_the_bound_every_solve_settles(own_plant, factor):
     assert 0 < bound.eta_1_max < np.inf and bound.states.shape[1] == problem.spec.nx
     np.testing.assert_array_equal(bound.states[0], module.X0)
     assert "x0's first tube" in bound.covered
+    # The same bound as `largest_disturbance` from x0 on its own (compiled once: no recompile).
+    alone = largest_disturbance(problem, module.DELAY, x0=module.X0)
+    np.testing.assert_array_equal(alone.per_state, bound.per_state)
     sweep = common.seed_sweep(problem, compiled, factor * bound.eta_1_max, steps, SEEDS)
     solves = SEEDS * (steps // module.DELAY)
     assert sweep["statuses"] == {int(OCPStatus.SOLVED): solves}
