@@ -35,7 +35,7 @@ import numpy as np
 
 from . import _checks as checks
 from .linearize import linearize_trajectory
-from .mpc import cold_guess, linearize_guess, shift_guess
+from .mpc import cold_guess, is_usable, linearize_guess, shift_guess
 from .ocp import Prediction
 from .problem_record import Problem, bound_value
 from .spec import check_delay
@@ -99,7 +99,8 @@ def tick_values(spec, params, x0, delay: int):
     `tick`, the `eta_w_max` of the smooth MPC's tube at a tick starting there (the plan solved
     from `x0`, the gap of `delay` samples under it, the next plan linearized along it shifted);
     `first`, that of the first tube `init` builds there (along the plan solved from `x0`, no
-    gap); `x_next: (nx,)`, the plan's state `delay` samples on (the next tick's start)."""
+    gap); both 0 where OCP 1 from `x0` gives no usable plan or the value is NaN; `x_next:
+    (nx,)`, the plan's state `delay` samples on (the next tick's start)."""
     sol = solve_nonlinear_ocp(spec, params, x0, cold_guess(spec, params, x0), 0)
     K_gap = _gain(spec, params, x0)
     gap_xs, gap_us = _feedback_rollout(spec, params, x0, sol.plan, K_gap, delay)
@@ -114,7 +115,10 @@ def tick_values(spec, params, x0, delay: int):
     first_model = linearize_guess(spec, params, sol.plan)
     first_Acl = first_model.A + first_model.B @ K_gap
     first = _eta_w_max(spec, params, first_Acl, jnp.linalg.norm(K_gap, ord=2))
-    return tick, first, x_pred
+    # No usable plan from x0 (e.g. an infeasible OCP 1): the tube covers nothing there.
+    ok = is_usable(sol.status) & jnp.all(jnp.isfinite(sol.plan.us))
+    covered = lambda v: jnp.where(ok & ~jnp.isnan(v), v, 0.0)  # noqa: E731
+    return covered(tick), covered(first), x_pred
 
 
 def largest_disturbance(

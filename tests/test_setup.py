@@ -130,6 +130,10 @@ def test_largest_disturbance_closed_form():
         below = setup(scalar_model, **kwargs, eta_1=0.5 * expected, delay=m, x0=np.array([0.5]))
         with pytest.warns(DisturbanceWarning):
             with_disturbance(below, 1.5 * expected)
+    # From outside the state bounds OCP 1 is infeasible: no usable plan, nothing covered.
+    outside = largest_disturbance(problem, m, states=np.array([[0.5], [5.0]]))
+    assert outside.per_state[1] == 0.0 and outside.eta_w_max == 0.0
+    np.testing.assert_allclose(outside.per_state[0], expected, rtol=1e-9)
     with pytest.raises(ValueError, match="x0: given without delay"):
         setup(scalar_model, **kwargs, x0=np.array([0.5]))
     assert np.isinf(
