@@ -34,9 +34,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from .control.smooth import ancillary_gain
+from .control.tightening import rollout_with_feedback
 from .linearize import linearize_trajectory
 from .mpc import cold_guess, is_usable, linearize_guess, shift_guess
-from .ocp import Prediction
 from .problem_record import Problem, bound_value
 from .spec import check_delay
 from .sqp import solve_nonlinear_ocp
@@ -61,20 +62,6 @@ class DisturbanceBound(NamedTuple):
 
 class DisturbanceWarning(UserWarning):
     """`eta_1` is above the largest disturbance the smooth MPC's tube covers."""
-
-
-def _gain(spec, params, x):
-    K = spec.lqr(x, params.model, params.Q, params.R).K.astype(x.dtype)
-    return jnp.where(jnp.isfinite(K), K, jnp.zeros_like(K))
-
-
-def _feedback_rollout(spec, params, x0, plan: Prediction, K, steps):
-    def body(x, i):
-        u = plan.us[i] + K @ (x - plan.xs[i])
-        return spec.model(x, u, params.model), (x, u)
-
-    x_end, (xs, us) = jax.lax.scan(body, x0, jnp.arange(steps))
-    return jnp.concatenate([xs, x_end[None]]), us
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3))
@@ -102,11 +89,11 @@ def tick_values(spec, params, x0, delay: int):
     gap); both 0 where OCP 1 from `x0` gives no usable plan or the value is NaN; `x_next:
     (nx,)`, the plan's state `delay` samples on (the next tick's start)."""
     sol = solve_nonlinear_ocp(spec, params, x0, cold_guess(spec, params, x0), 0)
-    K_gap = _gain(spec, params, x0)
-    gap_xs, gap_us = _feedback_rollout(spec, params, x0, sol.plan, K_gap, delay)
+    K_gap = ancillary_gain(spec, params, x0)
+    gap_xs, gap_us = rollout_with_feedback(spec, params, x0, sol.plan, K_gap, delay)
     x_pred = gap_xs[-1]
     guess = shift_guess(spec, params, x_pred, sol.plan.us, delay)
-    K = _gain(spec, params, x_pred)
+    K = ancillary_gain(spec, params, x_pred)
     model = linearize_guess(spec, params, guess)
     gap = linearize_trajectory(spec.model, gap_xs[:-1], gap_us, params.model)
     Acl = jnp.concatenate([gap.A + gap.B @ K_gap, model.A + model.B @ K])
