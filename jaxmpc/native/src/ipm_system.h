@@ -18,14 +18,16 @@ struct ReducedSystem {
   std::vector<double> H, g, C;  // (n, n), (n,), (m, n) row-major
   std::vector<double> D, M, t, w, rhs;  // D, w (p); M (n, n): L after `factor`; t, rhs (n)
 
-  void A_mul(const double* v, double* out) const {
-    for (int64_t i = 0; i < m; ++i) {
-      const double* c = &C[i * n];
-      double acc = 0;
+  // a' v over n entries (the row products of A_mul and H_mul).
+  static double dot(const double* a, const double* v, int64_t n) {
+    double acc = 0;
 #pragma omp simd reduction(+ : acc)
-      for (int64_t j = 0; j < n; ++j) acc += c[j] * v[j];
-      out[i] = acc;
-    }
+    for (int64_t j = 0; j < n; ++j) acc += a[j] * v[j];
+    return acc;
+  }
+
+  void A_mul(const double* v, double* out) const {
+    for (int64_t i = 0; i < m; ++i) out[i] = dot(&C[i * n], v, n);
     for (int64_t j = 0; j < n; ++j) out[m + j] = v[j];
   }
 
@@ -41,13 +43,7 @@ struct ReducedSystem {
   }
 
   void H_mul(const double* v, double* out) const {
-    for (int64_t i = 0; i < n; ++i) {
-      const double* h = &H[i * n];
-      double acc = 0;
-#pragma omp simd reduction(+ : acc)
-      for (int64_t j = 0; j < n; ++j) acc += h[j] * v[j];
-      out[i] = acc;
-    }
+    for (int64_t i = 0; i < n; ++i) out[i] = dot(&H[i * n], v, n);
   }
 
   // L of M = H + C' diag(W_C) C + diag(W_box + eps) (W = D), in M.
