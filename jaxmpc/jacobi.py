@@ -50,10 +50,17 @@ def _max_eig_vec(A):
     a = [[A[..., i, j] for j in range(n)] for i in range(n)]
     one, zero = jnp.ones_like(a[0][0]), jnp.zeros_like(a[0][0])
     v = [[one if i == j else zero for j in range(n)] for i in range(n)]
-    for _ in range(SWEEPS):
+
+    def sweep(_, carry):
+        a, v = carry
         for p in range(n - 1):
             for q in range(p + 1, n):
                 a, v = _rotate(a, v, p, q, n)
+        return a, v
+
+    # A loop over the sweeps, not `SWEEPS` unrolled copies: the tube's program holds one sweep
+    # (its compile time grew with each copy; one loop iteration of fused elementwise work).
+    a, v = jax.lax.fori_loop(0, SWEEPS, sweep, (a, v))
     diag = jnp.stack([a[i][i] for i in range(n)], axis=-1)
     top = jnp.argmax(diag, axis=-1)
     V = jnp.stack([jnp.stack(row, axis=-1) for row in v], axis=-2)  # (..., n, n) columns
