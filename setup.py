@@ -20,11 +20,12 @@ from setuptools.command.build_ext import build_ext
 
 SOURCES = [
     "jaxmpc/native/src/condense.cc",
-    "jaxmpc/native/src/dual_active_set_ffi.cc",
+    "jaxmpc/native/src/qp_check_ffi.cc",
     "jaxmpc/native/src/qp_solve_ffi.cc",
     "jaxmpc/native/src/thread_pool.cc",
 ]
 HEADERS = [
+    "jaxmpc/native/src/batch_sizes.h",
     "jaxmpc/native/src/dense_cholesky.h",
     "jaxmpc/native/src/dual_active_set.h",
     "jaxmpc/native/src/interior_point.h",

@@ -27,6 +27,9 @@ from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 from jaxmpc.solvers.settings import NO_BOUND, ROUNDOFF_EPS, TOL_FLOOR_EPS, floor_tol
 
 ROOT = Path(__file__).resolve().parents[1]
+# The kernel's raw handle: `qp_solve` with the active-set kernel alone (stages 1, as
+# jaxmpc/solvers/_native_qp.py's KERNEL).
+KERNEL_ALONE = dict(ipm_max_iter=np.int64(0), stages=np.int64(1))
 
 pytestmark = pytest.mark.xdist_group("test_qp")
 
@@ -152,13 +155,13 @@ def _call(H, g, C, l, u, lb, ub, tol, max_iter):
     vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
     scalar = jax.ShapeDtypeStruct((), jnp.int32)
     call = jax.ffi.ffi_call(
-        native.target("dual_active_set", dtype),
+        native.target("qp_solve", dtype),
         (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar),
         vmap_method="broadcast_all",
     )
     out = call(
         H, g, C, jnp.concatenate([l, lb]), jnp.concatenate([u, ub]),
-        tol=np.float64(tol), max_iter=np.int64(max_iter),
+        tol=np.float64(tol), max_iter=np.int64(max_iter), **KERNEL_ALONE,
     )  # fmt: skip
     return out
 
@@ -489,16 +492,17 @@ EMPTY_SCRIPT = textwrap.dedent(
                                              state_rows=np.asarray(rows, np.int64)))(
         jnp.stack([jnp.asarray(A, f)] * 2))
     assert Hb.shape == (2, 0, 0) and lb_.shape == (2, N * r)
-    # dual_active_set with n = 0: rows of C with no columns.
+    # The kernel (qp_solve, stages 1) with n = 0: rows of C with no columns.
     vec = lambda k: jax.ShapeDtypeStruct((k,), f)
     s32 = jax.ShapeDtypeStruct((), jnp.int32)
-    qp = jax.ffi.ffi_call(native.target("dual_active_set", f),
+    qp = jax.ffi.ffi_call(native.target("qp_solve", f),
                           (vec(0), vec(2), vec(2), vec(2), vec(3), s32, s32),
                           vmap_method="broadcast_all")
     E = jnp.zeros((0, 0), f), jnp.zeros((0,), f), jnp.zeros((2, 0), f)
-    out = qp(*E, jnp.array([-1.0, -1.0]), jnp.array([1.0, 1.0]), tol=1e-9, max_iter=10)
+    kernel = dict(tol=1e-9, max_iter=10, ipm_max_iter=0, stages=1)
+    out = qp(*E, jnp.array([-1.0, -1.0]), jnp.array([1.0, 1.0]), **kernel)
     assert out[0].shape == (0,) and float(out[4][0]) == 1.0 and int(out[5]) == 0, out
-    out = qp(*E, jnp.array([-1.0, 1.0]), jnp.array([1.0, 2.0]), tol=1e-9, max_iter=10)
+    out = qp(*E, jnp.array([-1.0, 1.0]), jnp.array([1.0, 2.0]), **kernel)
     assert float(out[4][0]) == 0.0 and int(out[5]) == 1, out
     print("EMPTY OK")
     """
@@ -507,7 +511,7 @@ EMPTY_SCRIPT = textwrap.dedent(
 
 @needs_native
 def test_empty_problems_do_not_crash():
-    """nu = 0 in condense and n = 0 in dual_active_set: empty outputs, no SIGFPE (in a
+    """nu = 0 in condense and n = 0 in the kernel: empty outputs, no SIGFPE (in a
     subprocess: a crash fails this test instead of killing pytest)."""
     done = subprocess.run(
         [sys.executable, "-c", EMPTY_SCRIPT], capture_output=True, text=True, timeout=300,

@@ -6,13 +6,14 @@ time by ``setup.py``) do the same work in one call each:
 
 * ``condense``: the condensed QP of an LQ OCP, from the same recursions as the JAX version
   (`jaxmpc.ocp.condense` uses it on the CPU; tangents come from the JAX version);
-* ``dual_active_set``: a Goldfarb-Idnani dual active-set solve of a strictly convex QP
-  (`jaxmpc.solve_qp` uses it on the CPU, unbatched, and accepts its answer only where it
-  passes the one acceptance test of every method);
-* ``qp_solve``: that kernel and, in the same call where its answer is not accepted, a dense
-  primal-dual interior point method (``src/interior_point.h``) for what the kernel cannot do
+* ``qp_solve``: a Goldfarb-Idnani dual active-set solve of a strictly convex QP
+  (``src/dual_active_set.h``; its answer is accepted only where it passes the one acceptance
+  test of every method) and, in the same call where it is not accepted, a dense primal-dual
+  interior point method (``src/interior_point.h``) for what the kernel cannot do
   (semidefinite ``H``, LPs, infeasibility certificates): `jaxmpc.solve_qp`'s ``"auto"`` on
-  the CPU, one problem or a vmapped batch. `ipm_solves()` counts the interior point solves.
+  the CPU, one problem or a vmapped batch (attribute ``stages``: the kernel alone, the
+  interior point method alone, or both). `ipm_solves()` counts the interior point solves;
+* ``qp_check``: the acceptance test alone, for an answer computed elsewhere.
 
 Both are used only through `jax.lax.platform_dependent` (other platforms lower the JAX version)
 and only where the library was built (`available()`); float32 and float64 each have their own

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-_KERNELS = ("condense", "dual_active_set", "qp_check", "qp_solve", "qp_certificate")
+_KERNELS = ("condense", "qp_check", "qp_solve", "qp_certificate")
 # The thread pool's C functions (src/thread_pool.h): not FFI targets, never registered.
 _POOL_SYMBOLS = ("jaxmpc_native_get_threads", "jaxmpc_native_set_threads")
 # The interior point solves the library ran (src/qp_solve_ffi.cc): a diagnostic counter.

@@ -1,7 +1,7 @@
 """The native solvers (`jaxmpc.native`) as methods of :func:`jaxmpc.solve_qp`: the dual
-active-set kernel (``src/dual_active_set*``, ``method="native"``) and, behind it in the same
-FFI call, the C++ interior point method (``src/interior_point.h``, target ``qp_solve``; the
-CPU's ``method="auto"``).
+active-set kernel (``src/dual_active_set.h``, ``method="native"``) and, behind it in the same
+FFI call (target ``qp_solve``, ``src/qp_solve_ffi.cc``), the C++ interior point method
+(``src/interior_point.h``; the CPU's ``method="auto"``).
 
 Both end with the acceptance test of every method, written again in C++ (``src/qp_check.h``,
 the formulas of :func:`._acceptance.accept`; the two are compared in
@@ -26,7 +26,6 @@ import numpy as np
 from .. import native
 from ._acceptance import Verdict
 from ._contract import MethodResult
-from .status import QPStatus
 
 
 def usable(qp) -> bool:
@@ -64,23 +63,11 @@ def solve(
     vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
     scalar = jax.ShapeDtypeStruct((), jnp.int32)
     outs = (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar)
-    if stages == KERNEL:
-        call = jax.ffi.ffi_call(
-            native.target("dual_active_set", dtype), outs, vmap_method="broadcast_all"
-        )
-        z, y, act_lo, act_hi, checked, kernel_status, its = call(
-            qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter)
-        )
-        failed = jnp.where(
-            kernel_status == QPStatus.NUMERICAL_ERROR, kernel_status, QPStatus.MAX_ITER
-        )
-        status = jnp.where(checked[..., 0] > 0, QPStatus.SOLVED, failed).astype(jnp.int32)
-    else:
-        call = jax.ffi.ffi_call(native.target("qp_solve", dtype), outs, vmap_method="broadcast_all")
-        z, y, act_lo, act_hi, checked, status, its = call(
-            qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter),
-            ipm_max_iter=np.int64(ipm_max_iter), stages=np.int64(stages),
-        )  # fmt: skip
+    call = jax.ffi.ffi_call(native.target("qp_solve", dtype), outs, vmap_method="broadcast_all")
+    z, y, act_lo, act_hi, checked, status, its = call(
+        qp.H, qp.g, qp.C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter),
+        ipm_max_iter=np.int64(ipm_max_iter), stages=np.int64(stages),
+    )  # fmt: skip
     return MethodResult(z, y, status, its, checked[..., 1], checked[..., 2], act_lo, act_hi)
 
 

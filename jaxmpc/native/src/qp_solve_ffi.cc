@@ -3,12 +3,15 @@
 // (interior_point.h), in one call; and the certificate tests alone (qp_certificate.h), for
 // the tests. No algorithm here.
 //
-// qp_solve: arguments H (..., n, n), g (..., n), C (..., m, n), lo, hi (..., p); attributes
-// tol, max_iter (the kernel's limit on sides added), ipm_max_iter and stages (1: the kernel
-// alone, 2: the interior point method alone, 3: the kernel, then the interior point method
-// where it was not accepted). Results as dual_active_set's: z, y, act_lo, act_hi, residuals
-// (accepted 1/0, primal residual, dual residual), status (a jaxmpc.QPStatus code) and
-// iterations (sides the kernel added plus interior point iterations).
+// qp_solve: arguments H (..., n, n), g (..., n), C (..., m, n), lo, hi (..., p) with p = m + n
+// (the rows of [C; I]); attributes tol (floored in the kernel), max_iter (the kernel's limit
+// on sides added), ipm_max_iter and stages (1: the kernel alone, 2: the interior point method
+// alone, 3: the kernel, then the interior point method where it was not accepted). Results
+// z (..., n), y, act_lo, act_hi (..., p), residuals (..., 3) = (accepted 1/0, primal residual,
+// dual residual) of the acceptance test (qp_check.h), status (...) a jaxmpc.QPStatus code
+// (qp_status.h) and iterations (...) (sides the kernel added plus interior point
+// iterations). The batch is spread over the threads of thread_pool.h, each problem solved by
+// its thread's own workspace (results independent of the thread count).
 //
 // qp_certificate: arguments H, g, C, lo, hi as above, y (..., p), d (..., n); result (..., 3)
 // int32: is_convex(H), primal_certificate(y), dual_certificate(d).
@@ -22,6 +25,7 @@
 #include <limits>
 #include <vector>
 
+#include "batch_sizes.h"
 #include "dual_active_set.h"
 #include "interior_point.h"
 #include "qp_certificate.h"
@@ -36,21 +40,6 @@ namespace {
 std::atomic<int64_t> ipm_solves{0};
 
 constexpr int64_t kMinChunk = 4;
-
-struct Sizes {
-  int64_t n = 0, m = 0, p = 0, batch = 1;
-};
-
-template <typename G, typename CC>
-bool sizes_of(const G& g, const CC& C, Sizes& out) {
-  auto gd = g.dimensions();
-  auto cd = C.dimensions();
-  if (gd.size() < 1 || cd.size() < 2) return false;
-  out.n = gd[gd.size() - 1], out.m = cd[cd.size() - 2], out.p = out.m + out.n;
-  out.batch = 1;
-  for (size_t k = 0; k + 1 < gd.size(); ++k) out.batch *= gd[k];
-  return true;
-}
 
 // drop_huge_bounds into lo, hi.
 template <typename T>
@@ -72,8 +61,8 @@ ffi::Error qp_solve_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C
                          ffi::ResultBuffer<ffi::S32> status,
                          ffi::ResultBuffer<ffi::S32> iterations) {
   using T = ffi::NativeType<DT>;
-  Sizes sz;
-  if (!sizes_of(g, C, sz))
+  jaxmpc::BatchSizes sz;
+  if (!jaxmpc::batch_sizes(g, C, sz))
     return ffi::Error::InvalidArgument("qp_solve: g must have rank >= 1, C >= 2");
   if (stages < 1 || stages > 3) return ffi::Error::InvalidArgument("qp_solve: stages in 1..3");
   const int64_t n = sz.n, m = sz.m, p = sz.p;
@@ -142,8 +131,8 @@ ffi::Error qp_certificate_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer
                                ffi::Buffer<DT> lo, ffi::Buffer<DT> hi, ffi::Buffer<DT> y,
                                ffi::Buffer<DT> d, ffi::ResultBuffer<ffi::S32> out) {
   using T = ffi::NativeType<DT>;
-  Sizes sz;
-  if (!sizes_of(g, C, sz))
+  jaxmpc::BatchSizes sz;
+  if (!jaxmpc::batch_sizes(g, C, sz))
     return ffi::Error::InvalidArgument("qp_certificate: g must have rank >= 1, C >= 2");
   const int64_t n = sz.n, m = sz.m, p = sz.p;
   std::vector<T> work;

@@ -1,6 +1,6 @@
 // One process-wide pool of worker threads for the batch loops of the FFI handlers
-// (dual_active_set_ffi.cc, condense.cc). Under jax.vmap XLA calls a handler once with the
-// whole batch ("broadcast_all"); `parallel_for` splits the batch into contiguous chunks, one
+// (qp_solve_ffi.cc, qp_check_ffi.cc, condense.cc). Under jax.vmap XLA calls a handler once with
+// the whole batch ("broadcast_all"); `parallel_for` splits the batch into contiguous chunks, one
 // task per chunk, runs them on the pool and on the calling thread, and returns when all of
 // them are done.
 //
