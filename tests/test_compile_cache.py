@@ -30,9 +30,11 @@ def test_enable_keeps_a_directory_already_set():
 
 
 def test_a_fresh_process_writes_its_programs(tmp_path):
+    # The default floor stores even this program (milliseconds to compile): a warm demo with
+    # a 0.5 s floor still compiled its many small programs.
     code = (
         "import jax, jax.numpy as jnp; from jaxmpc import compile_cache; "
-        "print(compile_cache.enable(min_compile_s=0.0)); "
+        "print(compile_cache.enable()); "
         "jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((3, 3))).block_until_ready()"
     )
     env = {**os.environ, "JAXMPC_COMPILE_CACHE": str(tmp_path / "c")}
