@@ -42,10 +42,18 @@ def _dot(grad, direction):
     return sum(jnp.sum(g * d) for g, d in pairs)
 
 
-def _close(ad, fd, rtol=RTOL):
+def _close(ad, fd, rtol=RTOL, floor=1e-8):
+    """Whether the AD and the central-difference directional derivatives agree: within `rtol`,
+    or both below `floor` (where the difference quotient is rounding noise)."""
     ad, fd = float(ad), float(fd)
     scale = max(abs(ad), abs(fd))
-    return scale < 1e-8 or abs(ad - fd) <= rtol * scale, (ad, fd)
+    return scale < floor or abs(ad - fd) <= rtol * scale, (ad, fd)
+
+
+def _noise(value) -> float:
+    """The rounding noise of a central difference of a function of size `value` at step `H`
+    (100 ulps of the value, over `H`): a derivative below it is indistinguishable from 0."""
+    return 100 * float(np.finfo(np.float64).eps) * max(1.0, abs(float(value))) / H
 
 
 def _direction(point, rng, *groups):
@@ -225,6 +233,11 @@ def test_reverse_mode_through_a_time_triggered_closed_loop_of_a_pendulum():
         (params._replace(Q=jnp.diag(jnp.asarray(rng.normal(size=2)))), x0),
         (params, jnp.asarray([0.05, -0.1])),
     ]
+    # A direction the loss hardly moves along gave 4.9e-12 (AD) against 1.07e-8 (differences)
+    # in one CI run: the difference quotient's rounding noise, which the floor allows for.
+    floor = _noise(loss(point))
     for direction in directions:
-        ok, values = _close(_dot(grad, direction), _central(jax.jit(loss), point, direction))
+        ok, values = _close(
+            _dot(grad, direction), _central(jax.jit(loss), point, direction), floor=floor
+        )
         assert ok, values
