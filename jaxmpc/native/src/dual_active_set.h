@@ -1,6 +1,6 @@
 // A dual active-set method (Goldfarb and Idnani, Math. Programming 27, 1983) for the dense
 // strictly convex QP of jaxmpc.solve_qp, as plain C++ (no XLA include; the FFI wrapper is
-// dual_active_set_ffi.cc):
+// qp_solve_ffi.cc):
 //
 //   min 1/2 z'Hz + g'z  s.t.  lo <= A z <= hi,   A = [C; I]  (p = m + n rows),
 //
