@@ -27,9 +27,9 @@ def default_dir() -> str | None:
 
 def enable(directory: str | None = None, min_compile_s: float = 0.0) -> str | None:
     """Turn JAX's persistent compilation cache on (programs that took at least
-    ``min_compile_s`` to compile are stored; by default every one: a warm `jaxmpc demo` with
-    a 0.5 s floor still spent 15 s of its 138 s compiling the many small programs below it)
-    in ``directory`` (default `default_dir`).
+    ``min_compile_s`` to compile are stored; by default every one: with a 0.5 s floor a warm
+    `jaxmpc demo` still compiled its many small programs, `benchmarks/demo_compile.py`) in
+    ``directory`` (default `default_dir`).
     Where the process already set a cache directory (``jax_compilation_cache_dir``), that
     one is kept. Returns the directory in use, or ``None`` (turned off)."""
     import jax
