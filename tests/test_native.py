@@ -27,9 +27,6 @@ from jaxmpc.solvers.qp import QP, QPStatus, solve_qp
 from jaxmpc.solvers.settings import NO_BOUND, ROUNDOFF_EPS, TOL_FLOOR_EPS, floor_tol
 
 ROOT = Path(__file__).resolve().parents[1]
-# The kernel's raw handle: `qp_solve` with the active-set kernel alone (stages 1, as
-# jaxmpc/solvers/_native_qp.py's KERNEL).
-KERNEL_ALONE = dict(ipm_max_iter=np.int64(0), stages=np.int64(1))
 
 pytestmark = pytest.mark.xdist_group("test_qp")
 
@@ -149,21 +146,28 @@ class Raw(NamedTuple):
         return self.residuals[2]
 
 
-@functools.partial(jax.jit, static_argnames=("tol", "max_iter"))
-def _call(H, g, C, l, u, lb, ub, tol, max_iter):
-    n, m, dtype = g.shape[0], C.shape[0], g.dtype
+def qp_solve_call(H, g, C, lo, hi, tol, max_iter, stages=1, ipm_max_iter=0):
+    """One raw call of the native ``qp_solve`` target on ``H (n, n)``, ``g (n,)``, ``C (m, n)``,
+    ``lo, hi (m + n,)`` (under ``jax.vmap``: the whole batch in one call); ``stages=1``: the
+    active-set kernel alone, as jaxmpc/solvers/_native_qp.py's ``KERNEL``. Its seven outputs
+    ``(z, y, act_lo, act_hi, residuals, status, iterations)``."""
+    n, p, dtype = g.shape[-1], lo.shape[-1], g.dtype
     vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
     scalar = jax.ShapeDtypeStruct((), jnp.int32)
     call = jax.ffi.ffi_call(
         native.target("qp_solve", dtype),
-        (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar),
+        (vec(n), vec(p), vec(p), vec(p), vec(3), scalar, scalar),
         vmap_method="broadcast_all",
     )
-    out = call(
-        H, g, C, jnp.concatenate([l, lb]), jnp.concatenate([u, ub]),
-        tol=np.float64(tol), max_iter=np.int64(max_iter), **KERNEL_ALONE,
+    return call(
+        H, g, C, lo, hi, tol=np.float64(tol), max_iter=np.int64(max_iter),
+        ipm_max_iter=np.int64(ipm_max_iter), stages=np.int64(stages),
     )  # fmt: skip
-    return out
+
+
+@functools.partial(jax.jit, static_argnames=("tol", "max_iter"))
+def _call(H, g, C, l, u, lb, ub, tol, max_iter):
+    return qp_solve_call(H, g, C, jnp.concatenate([l, lb]), jnp.concatenate([u, ub]), tol, max_iter)
 
 
 def raw(qp, tol=1e-9, max_iter=None) -> Raw:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_native import qp_solve_call
 from test_qp_hard import D_INF, KEYS, P_INF, S, clarabel_reference, hard_qps, objective, rel_gap
 
 import jaxmpc
@@ -48,18 +49,8 @@ def sanitize(b):
 @functools.partial(jax.jit, static_argnames=("stages", "max_iter"))
 def qp_solve(H, g, C, lo, hi, stages=IPM_ALONE, max_iter=50):
     """The ``qp_solve`` target, batched over a leading axis: ``(z, y, status, iterations)``."""
-    n, m, dtype = g.shape[-1], C.shape[-2], g.dtype
-    vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
-    scalar = jax.ShapeDtypeStruct((), jnp.int32)
-    call = jax.ffi.ffi_call(
-        native.target("qp_solve", dtype),
-        (vec(n), vec(m + n), vec(m + n), vec(m + n), vec(3), scalar, scalar),
-        vmap_method="broadcast_all",
-    )
-    one = lambda *a: call(  # noqa: E731
-        *a, tol=np.float64(TOL), max_iter=np.int64(2 * (m + n) + 10),
-        ipm_max_iter=np.int64(max_iter), stages=np.int64(stages),
-    )  # fmt: skip
+    kernel_max_iter = 2 * lo.shape[-1] + 10
+    one = lambda *a: qp_solve_call(*a, TOL, kernel_max_iter, stages, max_iter)  # noqa: E731
     z, y, _, _, _, status, its = jax.vmap(one)(H, g, C, lo, hi)
     return z, y, status, its
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import test_qp
-from test_native import random_ocp
+from test_native import qp_solve_call, random_ocp
 
 from jaxmpc import native
 from jaxmpc.ocp import condense_kernel, condense_xla
@@ -44,20 +44,8 @@ def random_qps(B, n=12, m=8, seed=0):
 
 
 def kernel_call(H, g, C, lo, hi, max_iter=MAX_ITER):
-    """One raw call of the dual active-set kernel (`qp_solve`, stages 1, as
-    tests/test_native.py makes it)."""
-    n, p, dtype = g.shape[-1], lo.shape[-1], g.dtype
-    vec = lambda size: jax.ShapeDtypeStruct((size,), dtype)  # noqa: E731
-    scalar = jax.ShapeDtypeStruct((), jnp.int32)
-    call = jax.ffi.ffi_call(
-        native.target("qp_solve", dtype),
-        (vec(n), vec(p), vec(p), vec(p), vec(3), scalar, scalar),
-        vmap_method="broadcast_all",
-    )
-    return call(
-        H, g, C, lo, hi, tol=np.float64(TOL), max_iter=np.int64(max_iter),
-        ipm_max_iter=np.int64(0), stages=np.int64(1),
-    )  # fmt: skip
+    """One raw call of the dual active-set kernel (`test_native.qp_solve_call`, stages 1)."""
+    return qp_solve_call(H, g, C, lo, hi, TOL, max_iter)
 
 
 solve_one = jax.jit(kernel_call)
