@@ -17,7 +17,9 @@ from jaxmpc.arm import tasks
 from jaxmpc.control import smooth_mpc
 from jaxmpc.experiments.montecarlo import batched_closed_loop
 from jaxmpc.experiments.paper import closed_loop, make_controller
+from jaxmpc.mpc import cold_guess
 from jaxmpc.plants.analytic import analytic_arm_plant
+from jaxmpc.sqp import solve_nonlinear_ocp
 
 HORIZON, STEPS, BATCH = 10, 24, 8
 GROUP = "arm_loops"
@@ -62,6 +64,14 @@ def batched(name: str, delay: int | None = None, tube: str = "robust"):
 def init(name: str, delay: int | None = None, tube: str = "robust"):
     """Jitted `controller.init(x0, params)`."""
     return jax.jit(controller(name, delay, tube).init)
+
+
+@functools.cache
+def first_solve():
+    """Jitted `(x0, params) -> OCPSolution`: OCP 1 at `x0` from the cold guess (what
+    every controller's first solve starts from)."""
+    spec = reaching()[1].spec
+    return jax.jit(lambda x, p: solve_nonlinear_ocp(spec, p, x, cold_guess(spec, p, x), 0))
 
 
 def x0():

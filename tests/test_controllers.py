@@ -6,7 +6,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _arm import BATCH, GROUP, HORIZON, STEPS, batched, controller, init, loop, plant, reaching, x0
+from _arm import (
+    BATCH,
+    GROUP,
+    HORIZON,
+    STEPS,
+    batched,
+    controller,
+    first_solve,
+    init,
+    loop,
+    plant,
+    reaching,
+    x0,
+)
 from _refs import ipm_ran
 
 import jaxmpc
@@ -44,7 +57,7 @@ def test_time_triggered_applies_each_plan_m_samples_late():
     traj = loop("time-triggered", m)(x0(), _zero_w(), setup.params)
     us = np.asarray(traj.us)
     np.testing.assert_array_equal(us[:m], 0.0)  # safe default until the first plan arrives
-    first = init("ideal")(x0(), setup.params)  # OCP 1 at x0 from the cold guess
+    first = first_solve()(x0(), setup.params)
     np.testing.assert_allclose(us[m : 2 * m], np.asarray(first.plan.us[:m]), atol=1e-7)
     solved = np.asarray(traj.info.solved)
     np.testing.assert_array_equal(np.nonzero(solved)[0], np.arange(0, STEPS, m))
@@ -81,9 +94,12 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
         _same_types(first, second, name)
         assert len(traces) == 1, name
         if name == "ideal":
-            # The first tick re-solves init's problem, warm-started from its exact solution:
-            # the active set answers it (on a CPU the kernel), no interior point method runs.
-            assert not ran and int(info.iterations) <= 2
+            # init solves nothing (one SQP in the loop's program): the first tick solves OCP 1
+            # from the cold guess, as `first_solve` does.
+            np.testing.assert_array_equal(state.plan.us, 0.0)
+            np.testing.assert_allclose(
+                first.plan.us, first_solve()(x0(), setup.params).plan.us, atol=1e-9
+            )
             if jaxmpc.native.available(first.qp.z.dtype):
                 # The kernel's count reaches StepInfo (it was dropped, always 0): a dual
                 # active-set method adds every side active at the solution at least once.
@@ -91,8 +107,18 @@ def test_step_keeps_state_types_and_the_second_tick_does_not_recompile():
                     np.asarray(first.qp.y_box)
                 )
                 assert active > 0 and int(info.qp_iterations) >= active
-            np.testing.assert_allclose(first.plan.us, state.plan.us, atol=1e-7)
             np.testing.assert_allclose(first.qp.z, first.plan.us.reshape(-1), atol=1e-12)
+            # The same problem again (t = 0: no shift), warm-started from its exact solution:
+            # the active set answers it (on a CPU the kernel), no interior point method runs.
+            (_, again, again_info), ran = ipm_ran(
+                lambda jitted=jitted, first=first: jitted(
+                    first._replace(t=jnp.int32(0)), x0(), setup.params
+                ),
+                lambda out: out[2].qp_iterations,
+            )
+            assert not ran and int(again_info.iterations) <= 2
+            np.testing.assert_allclose(again.plan.us, first.plan.us, atol=1e-7)
+            assert len(traces) == 1
         if name == "smooth":
             # The first period applies the offline plan: at x = x*(t_0) the feedback term
             # vanishes and u = v_0.

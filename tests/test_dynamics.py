@@ -9,6 +9,7 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
+from jaxmpc import dynamics
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
 from jaxmpc.dynamics import euler, rk4
@@ -39,10 +40,16 @@ def _augmented(A, B):
     return M
 
 
+# `rk4`'s two forms of its stages (`dynamics.LOOP_STAGES_ABOVE` forced): looped, unrolled.
+FORMS = {"looped": -1, "unrolled": 10**9}
+
+
+@pytest.mark.parametrize("form", FORMS)
 @pytest.mark.parametrize("seed", range(3))
-def test_euler_and_rk4_on_linear_system_are_truncated_exponentials(seed):
+def test_euler_and_rk4_on_linear_system_are_truncated_exponentials(seed, form, monkeypatch):
     # For x' = M z (z = (x, u), u held) one Euler step is (I + hM) z and one RK4 step is the
     # degree-4 Taylor polynomial of expm(hM) z, exactly.
+    monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", FORMS[form])
     A, B, x, u = _linear_system(seed)
     h = 0.3
     M = _augmented(A, B)
@@ -64,6 +71,39 @@ def test_rk4_substeps_converge_to_expm(seed):
     assert err[2] <= 1e-8 * np.linalg.norm(exact)
     for a, b in zip(err[:-1], err[1:], strict=True):
         assert 12.0 < a / b < 20.0, err  # fourth order in the substep
+
+
+def test_rk4_loops_its_stages_above_the_size_rule(monkeypatch):
+    """A vector field above `LOOP_STAGES_ABOVE` operations gets one `scan` over the stages,
+    one at or below it none; both forms give the same step, Jacobian and Hessian (the arm's
+    kinematics, forced into each form) to rounding."""
+    x = arm.state_from_angles(jnp.asarray(tasks.START_ANGLES), PARAMS)
+    u = jnp.asarray([0.7, -1.1, 0.9])
+    size = dynamics._operations(arm.vector_field, x, u, PARAMS)
+    assert 0 < size
+    results, mu = {}, jnp.arange(1.0, 6.0)
+    for form, threshold in FORMS.items():
+        monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", threshold)
+        step = rk4(arm.vector_field, 0.1)
+        forced = rk4(arm.vector_field, 0.1, loop_stages=form == "looped")
+        assert str(jax.make_jaxpr(forced)(x, u, PARAMS)) == str(
+            jax.make_jaxpr(step)(x, u, PARAMS)
+        ), form
+        jaxpr = str(jax.make_jaxpr(step)(x, u, PARAMS))
+        assert ("scan" in jaxpr) == (form == "looped"), form
+        results[form] = (
+            step(x, u, PARAMS),
+            jax.jacfwd(step)(x, u, PARAMS),
+            jax.hessian(lambda v, step=step: mu @ step(v[:5], v[5:], PARAMS))(
+                jnp.concatenate([x, u])
+            ),
+        )
+    for looped, unrolled in zip(results["looped"], results["unrolled"], strict=True):
+        np.testing.assert_allclose(looped, unrolled, rtol=1e-13, atol=1e-14)
+    monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", size)
+    assert "scan" not in str(jax.make_jaxpr(rk4(arm.vector_field, 0.1))(x, u, PARAMS))
+    monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", size - 1)
+    assert "scan" in str(jax.make_jaxpr(rk4(arm.vector_field, 0.1))(x, u, PARAMS))
 
 
 def _global_error(method, n, x0, u, T):
@@ -98,6 +138,9 @@ def test_discretizers_reject_bad_arguments():
     for bad in (0, -1, 2.0):
         with pytest.raises(ValueError, match="substeps"):
             rk4(arm.vector_field, 0.1, substeps=bad)
+    for bad in (1, "yes"):
+        with pytest.raises(ValueError, match="loop_stages"):
+            rk4(arm.vector_field, 0.1, loop_stages=bad)
 
 
 def test_position_jacobian_is_derivative_of_forward_kinematics():

@@ -34,7 +34,7 @@ def period(reaching):
     task, setup = reaching
     spec, params = setup.spec, setup.params
     x0 = jnp.asarray(task.x0) + jnp.asarray([0.0, 0.0, 0.01, -0.02, 0.015])
-    sol = _arm.init("ideal")(x0, params)  # OCP 1 at x0 from the cold guess
+    sol = _arm.first_solve()(x0, params)
     K_gap = ancillary_gain(spec, params, x0)
     gap = rollout_with_feedback(spec, params, x0, sol.plan, K_gap, M)
     guess = mpc.shift_guess(spec, params, gap[0][M], sol.plan.us, M)

@@ -6,6 +6,11 @@ the plan's first input at once: the theoretical best, not realizable when a solv
 A failed (or, with `fault.overrun`, late) solve is replaced by the previous plan advanced one
 sample, zero velocity once it runs out. With `MPCSpec.soft_state_weight` its state rows are
 an exact L1 penalty (`ocp.soften`).
+
+`init` solves nothing: its plan is the cold guess (the safe inputs and their rollout) and its
+QP solution zero, so the first `step` solves OCP 1 from the cold guess at the first
+measurement, and a closed loop holds one SQP in its program, not two (the SQP is the largest
+part of the loop's program). A failed first solve falls back to the safe inputs.
 """
 
 from typing import NamedTuple
@@ -21,7 +26,7 @@ from ..mpc import (
     shift_guess,
     terminal_memo,
 )
-from ..ocp import Prediction
+from ..ocp import Prediction, zero_solution
 from ..solvers.qp import QPSolution
 from ..spec import MPCSpec, check_spec
 from ..sqp import solve_nonlinear_ocp
@@ -40,9 +45,11 @@ from .base import (
 
 
 class IdealState(NamedTuple):
-    """`t`: the sample index; `plan`: the plan of the last sample with its nominal states;
-    `qp`: its last QP solution (the next warm start); `status`; `monitor`; `terminal`: the
-    last solve's terminal weight (`mpc.terminal_memo`, reused while its inputs stay)."""
+    """`t`: the sample index; `plan`: the plan of the last sample with its nominal states
+    (before the first solve: the cold guess); `qp`: its last QP solution (the next warm start;
+    before the first solve: zero); `status` (0 before the first solve); `monitor`;
+    `terminal`: the last solve's terminal weight (`mpc.terminal_memo`, reused while its inputs
+    stay)."""
 
     t: jax.Array
     plan: Prediction
@@ -62,9 +69,9 @@ def ideal_mpc(spec: MPCSpec) -> Controller:
         x0 = check_setup(spec, params, x0)
         t0 = jnp.int32(0)
         terminal = terminal_memo(spec, params, t0)
+        qp = zero_solution(N, spec.nu, len(spec.state_rows), x0.dtype)
         guess = cold_guess(spec, params, x0)
-        sol = solve_nonlinear_ocp(spec, params, x0, guess, t0, terminal=terminal.solution)
-        return IdealState(t0, sol.plan, sol.qp, sol.status, monitor_init(x0), terminal)
+        return IdealState(t0, guess, qp, jnp.int32(0), monitor_init(x0), terminal)
 
     def step(state, x, params, fault=None):
         seen = begin(spec, params, state.monitor, x, fault)
