@@ -39,9 +39,10 @@ below it. Looped, every derivative of the model in a compiled program (the Jacob
 SQP's Lagrangian Hessians) holds one copy of the vector field instead of four, so the program
 is smaller and compiles faster; unrolled, a small field runs faster (four short loop
 iterations cost more than they save). `python benchmarks/rk4_stages.py` measures both forms on
-the examples' models (`benchmarks/results/rk4_stages.md`): looped, the torque arm's smooth
-closed loop compiled in 21 s instead of 36 s at the same run time, the cart-pole's in 17 s
-instead of 21 s but ran 1.3x longer (pass `loop_stages=False` where run time matters more)."""
+the examples' models (`benchmarks/results/rk4_stages.md`, one core): looped, the smooth closed
+loop of the torque arm (73 operations) compiled in 19 s instead of 31 s, of the cart-pole and
+the quadrotor (25 each) in 16 and 18 s instead of 21 s, each running no slower; the paper
+arm's kinematics (11) compiled in 17 s instead of 19 s but ran 2.8x longer."""
 
 
 def _operations(f, x, u, params) -> int:
