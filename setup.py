@@ -25,12 +25,12 @@ SOURCES = [
     "jaxmpc/native/src/thread_pool.cc",
 ]
 HEADERS = [
-    "jaxmpc/native/src/batch_sizes.h",
     "jaxmpc/native/src/dense_cholesky.h",
     "jaxmpc/native/src/dual_active_set.h",
     "jaxmpc/native/src/interior_point.h",
     "jaxmpc/native/src/ipm_system.h",
     "jaxmpc/native/src/qp_certificate.h",
+    "jaxmpc/native/src/qp_buffers.h",
     "jaxmpc/native/src/qp_check.h",
     "jaxmpc/native/src/qp_status.h",
     "jaxmpc/native/src/ruiz.h",

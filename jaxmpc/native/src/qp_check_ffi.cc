@@ -9,7 +9,7 @@
 
 #include <cstdint>
 
-#include "batch_sizes.h"
+#include "qp_buffers.h"
 #include "qp_check.h"
 #include "thread_pool.h"
 #include "xla/ffi/api/ffi.h"
@@ -53,12 +53,7 @@ ffi::Error qp_check_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C
 
 template <ffi::DataType DT>
 constexpr auto qp_check_binding() {
-  return ffi::Ffi::Bind()
-      .template Arg<ffi::Buffer<DT>>()  // H (n, n)
-      .template Arg<ffi::Buffer<DT>>()  // g (n,)
-      .template Arg<ffi::Buffer<DT>>()  // C (m, n)
-      .template Arg<ffi::Buffer<DT>>()  // lo (p,)
-      .template Arg<ffi::Buffer<DT>>()  // hi (p,)
+  return jaxmpc::qp_data_args<DT>()  // H, g, C, lo, hi
       .template Arg<ffi::Buffer<DT>>()  // z (n,)
       .template Arg<ffi::Buffer<DT>>()  // y (p,)
       .template Arg<ffi::Buffer<ffi::S32>>()  // convex ()

@@ -25,7 +25,7 @@
 #include <limits>
 #include <vector>
 
-#include "batch_sizes.h"
+#include "qp_buffers.h"
 #include "dual_active_set.h"
 #include "interior_point.h"
 #include "qp_certificate.h"
@@ -107,12 +107,7 @@ ffi::Error qp_solve_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer<DT> C
 
 template <ffi::DataType DT>
 constexpr auto qp_solve_binding() {
-  return ffi::Ffi::Bind()
-      .template Arg<ffi::Buffer<DT>>()  // H (n, n)
-      .template Arg<ffi::Buffer<DT>>()  // g (n,)
-      .template Arg<ffi::Buffer<DT>>()  // C (m, n)
-      .template Arg<ffi::Buffer<DT>>()  // lo (p,)
-      .template Arg<ffi::Buffer<DT>>()  // hi (p,)
+  return jaxmpc::qp_data_args<DT>()  // H, g, C, lo, hi
       .template Attr<double>("tol")
       .template Attr<int64_t>("max_iter")
       .template Attr<int64_t>("ipm_max_iter")
@@ -150,12 +145,7 @@ ffi::Error qp_certificate_impl(ffi::Buffer<DT> H, ffi::Buffer<DT> g, ffi::Buffer
 
 template <ffi::DataType DT>
 constexpr auto qp_certificate_binding() {
-  return ffi::Ffi::Bind()
-      .template Arg<ffi::Buffer<DT>>()  // H
-      .template Arg<ffi::Buffer<DT>>()  // g
-      .template Arg<ffi::Buffer<DT>>()  // C
-      .template Arg<ffi::Buffer<DT>>()  // lo
-      .template Arg<ffi::Buffer<DT>>()  // hi
+  return jaxmpc::qp_data_args<DT>()  // H, g, C, lo, hi
       .template Arg<ffi::Buffer<DT>>()  // y (p,)
       .template Arg<ffi::Buffer<DT>>()  // d (n,)
       .template Ret<ffi::Buffer<ffi::S32>>();  // (convex, primal, dual) (3,)
