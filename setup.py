@@ -11,6 +11,7 @@ a wheel or venv moved to an older CPU still runs. `JAXMPC_NATIVE_MARCH=native` (
 `-march` value) builds one library for that target instead. Elsewhere one build without
 `-march`; MSVC gets `/O2 /std:c++17`."""
 
+import copy
 import os
 import platform
 import sys
@@ -96,8 +97,13 @@ class BuildNative(build_ext):
             _say(f"the x86-64-v3 build failed ({error}); the portable build serves alone")
 
     def build_extension(self, ext):
+        # The builds compile the same sources with different flags, side by side: each writes
+        # its objects under its own directory (a shared one let one build link the other's
+        # half-written object file: a library without some kernels).
+        own = copy.copy(self)
+        own.build_temp = os.path.join(self.build_temp, ext.name.rpartition(".")[2])
         try:
-            super().build_extension(ext)
+            super(BuildNative, own).build_extension(ext)
         except Exception as error:  # noqa: BLE001 - the extension is optional
             self._failed[ext.name] = error
 

@@ -140,9 +140,58 @@ def test_the_fast_build_only_where_the_cpu_has_it(monkeypatch):
     if portable is None:
         pytest.skip("no native build here")
     monkeypatch.setattr(library, "cpu_supports_v3", lambda: False)
-    assert library._library_path() == portable
+    assert library._library_paths() == [portable]
     monkeypatch.setattr(library, "cpu_supports_v3", lambda: True)
-    assert library._library_path() == (fast or portable)
+    assert library._library_paths() == ([fast] if fast else []) + [portable]
+
+
+def test_every_built_library_has_every_kernel():
+    """Each library the build left (portable and v3) exports every symbol the loader needs:
+    a build that linked without some kernels would otherwise only show as skipped tests on a
+    CPU that loads the other one."""
+    built = sorted((ROOT / "jaxmpc/native").glob("_kernels*.so")) + sorted(
+        (ROOT / "jaxmpc/native").glob("_kernels*.pyd")
+    )
+    if not built:
+        pytest.skip("no native build here")
+    for path in built:
+        symbols, *pool = library._open(str(path))
+        assert len(symbols) == 2 * len(library._KERNELS) and len(pool) == 3, path
+
+
+BROKEN_V3 = textwrap.dedent(
+    """
+    import _ctypes
+    import warnings
+    from jaxmpc.native import library
+    portable = library._module_file("jaxmpc.native._kernels")
+    real = library._module_file
+    library._module_file = lambda name: _ctypes.__file__ if name.endswith("_v3") else real(name)
+    library.cpu_supports_v3 = lambda: True
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        s = library.status()
+    assert s.loaded and s.path == portable and s.reason == "", s
+    assert library.threads() >= 1
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 1 and "could not load" in messages[0], messages
+    assert "jaxmpc_condense_f32" in messages[0] and "loaded " + portable in messages[0], messages
+    print("FALLBACK OK")
+    """
+)
+
+
+def test_a_broken_fast_build_falls_back_to_the_portable_one():
+    """A v3 library without the kernels (here: Python's own _ctypes in its place, a fresh
+    process): the portable build is loaded, with one warning naming what failed."""
+    if library._module_file("jaxmpc.native._kernels") is None:
+        pytest.skip("no native build here")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("JAXMPC_NATIVE_LIBRARY", None)
+    env.pop("JAXMPC_NATIVE", None)
+    done = _run([sys.executable, "-c", BROKEN_V3], cwd=ROOT, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "FALLBACK OK" in done.stdout
 
 
 THREADS = textwrap.dedent(

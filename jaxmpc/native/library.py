@@ -5,7 +5,8 @@ On x86-64 two builds may exist (`setup.py`): ``_kernels`` (portable, x86-64-v2) 
 that level (`cpu_supports_v3`), else the portable one.
 
 A library that is missing, truncated, built for another architecture or lacking a symbol is
-not an error: `available()` is False (one warning names the reason) and jaxmpc runs on its
+not an error: a broken v3 build gives way to the portable one (a warning names what failed);
+where none loads, `available()` is False (one warning names the reason) and jaxmpc runs on its
 pure-JAX path. `status()` says which case holds. ``JAXMPC_NATIVE=0`` turns the kernels off;
 ``JAXMPC_NATIVE_LIBRARY=path`` loads that file instead of the built one (for tests).
 
@@ -87,49 +88,65 @@ def _module_file(name: str) -> str | None:
     return None if spec is None or spec.origin is None else spec.origin
 
 
-def _library_path() -> str | None:
+def _library_paths() -> list[str]:
+    """The libraries to try, best first: ``JAXMPC_NATIVE_LIBRARY``'s file alone where it is
+    set, else the v3 build (where the CPU has its features), then the portable one."""
     override = os.environ.get("JAXMPC_NATIVE_LIBRARY")
     if override:
-        return override if os.path.isfile(override) else None
+        return [override] if os.path.isfile(override) else []
     fast = _module_file("jaxmpc.native._kernels_v3")
-    if fast is not None and cpu_supports_v3():
-        return fast
-    return _module_file("jaxmpc.native._kernels")
+    portable = _module_file("jaxmpc.native._kernels")
+    paths = [fast] if fast is not None and cpu_supports_v3() else []
+    return paths + ([portable] if portable is not None else [])
+
+
+def _open(path: str):
+    """The library at `path` and its symbols: (kernels by name, pool get, pool set, counter).
+    Raises OSError or AttributeError where it cannot be loaded or lacks a symbol."""
+    library = ctypes.CDLL(path)
+    symbols = {
+        f"jaxmpc_{k}_{s}": getattr(library, f"jaxmpc_{k}_{s}")
+        for k in _KERNELS
+        for s in _DTYPES.values()
+    }
+    get, set_ = (getattr(library, name) for name in _POOL_SYMBOLS)
+    return symbols, get, set_, getattr(library, _COUNTER_SYMBOL)
 
 
 def _load() -> NativeStatus:
     global _pool
     enabled = os.environ.get("JAXMPC_NATIVE", "1") != "0"
-    path = _library_path()
+    paths = _library_paths()
     if not enabled:
-        return NativeStatus(path is not None, False, False, path, "JAXMPC_NATIVE=0")
-    if path is None:
+        return NativeStatus(
+            bool(paths), False, False, paths[0] if paths else None, "JAXMPC_NATIVE=0"
+        )
+    if not paths:
         where = os.environ.get("JAXMPC_NATIVE_LIBRARY")
         reason = f"{where} does not exist" if where else "not built (no _kernels library)"
         return NativeStatus(False, False, True, None, reason)
-    try:
-        library = ctypes.CDLL(path)
-        symbols = {
-            f"jaxmpc_{k}_{s}": getattr(library, f"jaxmpc_{k}_{s}")
-            for k in _KERNELS
-            for s in _DTYPES.values()
-        }
-        get, set_ = (getattr(library, name) for name in _POOL_SYMBOLS)
-        counter = getattr(library, _COUNTER_SYMBOL)
-    except (OSError, AttributeError) as error:
-        reason = f"could not load {path}: {type(error).__name__}: {error}"
-        warnings.warn(
-            f"jaxmpc.native: {reason}; using the pure-JAX path", RuntimeWarning, stacklevel=3
-        )
-        return NativeStatus(True, False, True, path, reason)
-    for name, symbol in symbols.items():
-        jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(symbol), platform="cpu")
-        registrations[name] = registrations.get(name, 0) + 1
-    get.argtypes, get.restype = [], ctypes.c_int
-    set_.argtypes, set_.restype = [ctypes.c_int], ctypes.c_int
-    counter.argtypes, counter.restype = [], ctypes.c_int64
-    _pool = (get, set_, counter)
-    return NativeStatus(True, True, True, path, "")
+    failures = []
+    for path in paths:  # a broken v3 build falls back to the portable one
+        try:
+            symbols, get, set_, counter = _open(path)
+        except (OSError, AttributeError) as error:
+            failures.append(f"could not load {path}: {type(error).__name__}: {error}")
+            continue
+        if failures:
+            warnings.warn(
+                f"jaxmpc.native: {failures[0]}; loaded {path} instead", RuntimeWarning, stacklevel=3
+            )
+        for name, symbol in symbols.items():
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(symbol), platform="cpu")
+            registrations[name] = registrations.get(name, 0) + 1
+        get.argtypes, get.restype = [], ctypes.c_int
+        set_.argtypes, set_.restype = [ctypes.c_int], ctypes.c_int
+        counter.argtypes, counter.restype = [], ctypes.c_int64
+        _pool = (get, set_, counter)
+        return NativeStatus(True, True, True, path, "")
+    reason = "; ".join(failures)
+    warnings.warn(f"jaxmpc.native: {reason}; using the pure-JAX path", RuntimeWarning, stacklevel=3)
+    return NativeStatus(True, False, True, paths[0], reason)
 
 
 def status() -> NativeStatus:
