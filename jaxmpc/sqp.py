@@ -160,10 +160,18 @@ def _curvatures(model, model_params, xs, us, mu):
 _stage_curvatures = traced_once(_curvatures)
 
 
-def newton_hessian(H_gn, H_exact, y_box):
-    """`H_exact` with the inputs whose bound is active (`y_box != 0`) shifted by their
+def held_at_bound(z, y_box, lb, ub):
+    """The inputs `(n,)` (bool) a QP answer holds at a bound: the multiplier exceeds the
+    distance to that bound (OSQP's active-set guess). An interior point answer leaves tiny
+    multipliers (1e-15 here) on free inputs too: `y_box != 0` counted those as held, shifted
+    every input's curvature, and the SQP converged linearly (30 iterations against 4 on
+    the pure-JAX path, `tests/test_sqp.py`)."""
+    return (ub - z < y_box) | (z - lb < -y_box)
+
+
+def newton_hessian(H_gn, H_exact, fixed):
+    """`H_exact` with the inputs `fixed: (n,)` (bool, `held_at_bound`) shifted by their
     Gershgorin radius, where that is positive definite, else `H_gn`: `(H, exact)`."""
-    fixed = y_box != 0
     radius = jnp.sum(jnp.abs(H_exact), axis=1) + jnp.abs(jnp.diag(H_gn))
     H = H_exact + jnp.diag(jnp.where(fixed, radius, 0.0))
     margin = jnp.sqrt(jnp.finfo(H.dtype).eps) * jnp.max(jnp.abs(jnp.diag(H_gn)))
@@ -305,7 +313,8 @@ def _iterate(spec, params, x0, x_tight, u_tight, terminal, guess, warm, t, model
 
             def newton():
                 H_exact = lagrangian_hessian(spec, params, ocp, it.plan, it.y, qp.H)
-                return newton_hessian(qp.H, H_exact, it.qp.y_box)[0]
+                fixed = held_at_bound(it.qp.z, it.qp.y_box, qp.lb, qp.ub)
+                return newton_hessian(qp.H, H_exact, fixed)[0]
 
             H = jax.lax.cond(it.k > 0, newton, lambda: qp.H)
         sol = solve_condensed_qp(spec, with_hessian(qp, H, z0), it.qp)

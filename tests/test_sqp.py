@@ -21,7 +21,7 @@ from jaxmpc.linearize import rollout
 from jaxmpc.mpc import cold_guess, condensed_qp, terminal_weight
 from jaxmpc.ocp import Prediction, cost
 from jaxmpc.plants.analytic import analytic_arm_plant
-from jaxmpc.sqp import lagrangian_hessian, solve_nonlinear_ocp
+from jaxmpc.sqp import held_at_bound, lagrangian_hessian, solve_nonlinear_ocp
 
 # One worker runs this module: its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("test_sqp")
@@ -195,10 +195,9 @@ def pendulum(x, u, p):
     return jnp.stack([theta + 0.1 * omega, omega + 0.1 * accel])
 
 
-@pytest.mark.slow
-def test_reverse_mode_through_a_time_triggered_closed_loop_of_a_pendulum():
-    steps, horizon = 12, 8
-    problem = jaxmpc.setup(
+def _pendulum_problem(horizon, **spec):
+    """The pendulum toward 1 rad, its speed bound reached on the way."""
+    return jaxmpc.setup(
         pendulum,
         x_ref=jnp.asarray([1.0, 0.0]),
         x_lower=jnp.asarray([-1.0, -1.5]),
@@ -211,8 +210,41 @@ def test_reverse_mode_through_a_time_triggered_closed_loop_of_a_pendulum():
         delta=0.1,
         model_params=(9.81,),
         bound_samples=500,
-        **TIGHT,
+        **spec,
     )
+
+
+def _cold_solve(spec, params, x0):
+    return solve_nonlinear_ocp(spec, params, x0, cold_guess(spec, params, x0), 0)
+
+
+def test_held_at_bound_ignores_an_interior_point_answers_tiny_multipliers():
+    z = jnp.asarray([2.5, 1.0, -1.0, -0.3])
+    y_box = jnp.asarray([0.4, 1e-15, -0.2, -1e-14])  # upper held, free, lower held, free
+    held = held_at_bound(z, y_box, -jnp.ones(4), jnp.asarray([2.5, 2.5, 2.5, jnp.inf]))
+    assert held.tolist() == [True, False, True, False]
+
+
+def test_exact_hessian_sqp_converges_on_interior_point_answers():
+    """OCP 1 of the pendulum from the cold guess with every QP answered by the interior point
+    method (multipliers of about 1e-15 on the free inputs): the same plan as the default
+    method's in as few SQP iterations. Counting those tiny multipliers as held bounds shifted
+    every input's curvature: 30 iterations, not converged."""
+    x0 = jnp.zeros(2)
+    plans = {}
+    for method in ("ipm", "auto"):
+        problem = _pendulum_problem(8, qp_method=method, **TIGHT)
+        sol = jax.jit(_cold_solve, static_argnums=0)(problem.spec, problem.params, x0)
+        assert int(sol.status) == 0 and int(sol.iterations) <= 5, (method, sol.status)
+        plans[method] = np.asarray(sol.plan.us)
+    assert np.max(plans["auto"]) == pytest.approx(2.5)  # an input bound is held
+    np.testing.assert_allclose(plans["ipm"], plans["auto"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_reverse_mode_through_a_time_triggered_closed_loop_of_a_pendulum():
+    steps, horizon = 12, 8
+    problem = _pendulum_problem(horizon, **TIGHT)
     plant = jaxmpc.additive_plant(pendulum, nx=2, nu=1, params=(jnp.asarray(9.81),))
     loop = closed_loop(time_triggered_mpc(problem.spec, 2), plant)
     w = jnp.zeros((steps, 2))
