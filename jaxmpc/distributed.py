@@ -23,6 +23,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from . import codegen
+
 AXIS = "samples"
 
 
@@ -67,7 +69,7 @@ def shard_batched(fn: Callable, mesh: Mesh, batched: Sequence[bool]) -> Callable
         fn, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(AXIS), check_vma=False
     )
     in_shardings = tuple(split if b else whole for b in batched)
-    jitted = jax.jit(local, in_shardings=in_shardings, out_shardings=split)
+    jitted = codegen.jit(local, in_shardings=in_shardings, out_shardings=split)
     devices = mesh.devices.size
 
     def call(*args):

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from . import codegen
 from .control import Controller
 from .plant import Plant
 from .simulate import Trajectory, sample_disturbance, simulate
@@ -179,7 +180,7 @@ def tune(
     optimizer = optax.adam(0.1) if optimizer is None else optimizer
     objective = closed_loop_objective(controller, task, loss, to_params, gradient_mode)
     if gradient_mode == "reverse":
-        value_and_grad = jax.jit(jax.value_and_grad(objective))
+        value_and_grad = codegen.jit(jax.value_and_grad(objective))
     else:
 
         def value_and_grad(theta):
@@ -187,7 +188,7 @@ def tune(
             f = lambda v: objective(unravel(v))  # noqa: E731
             return f(flat), unravel(jax.jacfwd(f)(flat))
 
-        value_and_grad = jax.jit(value_and_grad)
+        value_and_grad = codegen.jit(value_and_grad)
     fields = getattr(theta, "_fields", ())
     for name in freeze:
         if fields and name not in fields:

@@ -1,6 +1,7 @@
 """The command line, end to end at a tiny size."""
 
 import json
+import os
 
 import pytest
 
@@ -26,9 +27,12 @@ def test_help_explains_every_option(capsys):
         assert option in text
 
 
-def test_run_tiny_reaching_end_to_end(tmp_path, capsys):
+def test_run_tiny_reaching_end_to_end(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("JAXMPC_CODEGEN", "xla")  # restored after the test
     code = cli.main(
         [
+            "--codegen",
+            "fast",
             "run",
             "reaching",
             "--controller",
@@ -45,6 +49,7 @@ def test_run_tiny_reaching_end_to_end(tmp_path, capsys):
         ]
     )
     assert code == 0
+    assert os.environ["JAXMPC_CODEGEN"] == "fast"  # what the loops (and child processes) read
     out = capsys.readouterr().out
     assert "precision: float64" in out and "delay 3 samples" in out
     report = json.loads(out[out.index("{") : out.rindex("}") + 1])
@@ -60,4 +65,7 @@ def test_bad_arguments_are_rejected(capsys):
     with pytest.raises(SystemExit):
         cli.main(["run", "juggling"])
     assert "invalid choice" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["--codegen", "turbo", "run", "reaching"])
+    assert "invalid choice: 'turbo'" in capsys.readouterr().err
     assert cli.main(["run", "reaching", "--steps", "0"]) == 2

@@ -38,6 +38,8 @@ def _configure(args) -> str:
     jax.config.update("jax_enable_x64", not float32)
     if not args.no_compile_cache:
         compile_cache.enable()
+    if args.codegen is not None:  # the environment: processes started from here inherit it
+        os.environ["JAXMPC_CODEGEN"] = args.codegen
     return "float32" if float32 else "float64"
 
 
@@ -207,6 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--version", action=_Version, help="the version and the native kernels' status"
+    )
+    parser.add_argument(
+        "--codegen",
+        choices=("xla", "legacy", "fast"),
+        default=None,
+        help="how XLA compiles the closed loops on a CPU (default: $JAXMPC_CODEGEN or xla; "
+        "fast: a first result 2-4x sooner, runs 1.7-2.3x longer; jaxmpc.codegen)",
     )
     parser.add_argument(
         "--no-compile-cache",

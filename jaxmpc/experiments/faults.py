@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import codegen
 from ..arm import model as arm
 from ..arm.tasks import ArmSetup, arm_setup, reaching_task
 from ..control import Controller, smooth_mpc
@@ -109,7 +110,7 @@ def make_campaign(
     def one(x0, w, f, params):
         return simulate(controller, plant, x0, w, params, faults=f)
 
-    loop = jax.jit(jax.vmap(one, (0, 0, 0, None)))
+    loop = codegen.jit(jax.vmap(one, (0, 0, 0, None)))
     return Campaign(setup, controller, plant, loop, steps, eta_1)
 
 

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import codegen
 from ..arm import model as kin
 from ..arm.tasks import Task, arm_setup, reaching_task, tracking_task
 from ..report import time_call
@@ -131,7 +132,7 @@ def mjx_metrics(traj, task: Task, setup, lengths) -> dict:
 
 def mjx_closed_loop(controller, plant):
     """The jitted closed loop `(x0, w, params, plant_params) -> Trajectory` on `plant`."""
-    return jax.jit(
+    return codegen.jit(
         lambda x0, w, params, plant_params: simulate(
             controller, plant, x0, w, params, plant_params=plant_params
         )

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _checks as checks
+from .. import codegen
 from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
 from ..control import smooth_mpc
@@ -40,7 +41,7 @@ def batched_closed_loop(controller, plant, devices=None):
     )
     mesh = resolve_mesh(devices)
     if mesh is None:
-        return jax.jit(batched)
+        return codegen.jit(batched)
     return shard_batched(batched, mesh, (False, True, False))
 
 

@@ -11,6 +11,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .. import codegen
 from ..arm import model as arm
 from ..arm.tasks import arm_setup, make_task
 from ..control import Controller, ideal_mpc, smooth_mpc, time_triggered_mpc
@@ -79,7 +80,7 @@ def make_controller(name: str, spec: MPCSpec, delay: int | None = None, tube="ro
 
 def closed_loop(controller: Controller, plant):
     """The jitted closed loop `(x0, disturbances, params) -> Trajectory`."""
-    return jax.jit(lambda x0, w, params: simulate(controller, plant, x0, w, params))
+    return codegen.jit(lambda x0, w, params: simulate(controller, plant, x0, w, params))
 
 
 def run_task(
