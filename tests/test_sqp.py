@@ -231,10 +231,11 @@ def test_exact_hessian_sqp_converges_on_interior_point_answers():
     method's in as few SQP iterations. Counting those tiny multipliers as held bounds shifted
     every input's curvature: 30 iterations, not converged."""
     x0 = jnp.zeros(2)
+    problem = _pendulum_problem(8, **TIGHT)
     plans = {}
     for method in ("ipm", "auto"):
-        problem = _pendulum_problem(8, qp_method=method, **TIGHT)
-        sol = jax.jit(_cold_solve, static_argnums=0)(problem.spec, problem.params, x0)
+        spec = problem.spec._replace(qp_method=method)
+        sol = jax.jit(_cold_solve, static_argnums=0)(spec, problem.params, x0)
         assert int(sol.status) == 0 and int(sol.iterations) <= 5, (method, sol.status)
         plans[method] = np.asarray(sol.plan.us)
     assert np.max(plans["auto"]) == pytest.approx(2.5)  # an input bound is held
