@@ -20,8 +20,9 @@ CODES: dict[int, tuple[str, str]] = {
     0: ("SOLVED", ""),
     1: (
         "MAX_ITER",
-        "No answer passed the acceptance test within the iteration limit: raise `max_iter`, "
-        "loosen `tol`, warm-start from a nearby solution, or try another `method`.",
+        "No answer passed the acceptance test within the iteration limit (or, for a `tol` near "
+        "1e-11 or below in float64, within the precision of the JAX methods' answers): raise "
+        "`max_iter`, loosen `tol`, warm-start from a nearby solution, or try another `method`.",
     ),
     2: (
         "PRIMAL_INFEASIBLE",
