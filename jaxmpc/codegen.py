@@ -16,10 +16,12 @@ The paper arm's reaching loops, 300 samples, one core of this 2-core AMD EPYC
 ``benchmarks/results/codegen_modes.md``; first call = tracing, lowering, compile and the first
 run), in xla / legacy / fast mode: the smooth MPC's first call 17.1 / 11.3 / 4.8 s, its 300
 steps 36.5 / 37.5 / 71.1 ms; the ideal MPC's 7.4 / 5.8 / 3.1 s, 519 / 442 / 985 ms; the
-time-triggered MPC's 7.1 / 4.5 / 2.3 s, 30 / 31 / 51 ms. The compile times held across runs
-(smooth: xla 15-18 s, legacy 9.6-12.2 s); the smooth loop's run times did not (fresh processes
-of one mode: 37-61 ms; an earlier run had legacy at 1.38x xla): legacy's run-time cost, if
-any, is within this machine's noise, fast's is not. The inputs agree to 4e-14 between modes.
+time-triggered MPC's 7.1 / 4.5 / 2.3 s, 30 / 31 / 51 ms. Over fresh processes of one mode
+(the smooth loop, ``--controllers smooth --modes M --repeats 20``, alternating,
+``benchmarks/results/codegen_modes_processes.md``, and the two runs of all modes), the compile
+held (xla 15-20 s in 9 processes, legacy 9.1-12.2 s in 8) and the run did not: 300 steps in
+36-61 ms (median 39) with xla, 37-59 ms (median 43) with legacy. Legacy's run-time cost is
+within this machine's noise, fast's is not. The inputs agree to 4e-14 between modes.
 
 Elsewhere than on a CPU every mode is XLA's defaults. An XLA that no longer knows an option
 (they are debug options, not a stable API) gets a warning once and its defaults.
