@@ -162,8 +162,8 @@ def held_at_bound(z, y_box, lb, ub):
     """The inputs `(n,)` (bool) a QP answer holds at a bound: the multiplier exceeds the
     distance to that bound (OSQP's active-set guess). An interior point answer leaves tiny
     multipliers (1e-15 here) on free inputs too: `y_box != 0` counted those as held, shifted
-    every input's curvature, and the SQP converged linearly (30 iterations against 4 on
-    the pure-JAX path, `tests/test_sqp.py`)."""
+    every input's curvature, and the SQP converged linearly (the pendulum of
+    `tests/test_sqp.py` with `qp_method="ipm"`: 30 iterations, not converged, against 4)."""
     return (ub - z < y_box) | (z - lb < -y_box)
 
 
