@@ -163,6 +163,19 @@ def test_vmap_over_random_worlds_equals_loop_and_c():
     assert 5e-4 < np.std(noise) < 2e-3
 
 
+@pytest.mark.parametrize("typed_key", [False, True])
+def test_one_random_world_has_the_types_of_the_params(typed_key):
+    """Whatever form of key draws them, the worlds' keys take the form of `params.key`: a
+    function compiled for the plant's own params then runs on one world without a recompile."""
+    base = plant("paper").params
+    base = base._replace(key=jax.random.key(0)) if typed_key else base
+    for key in (jax.random.key(1), jax.random.PRNGKey(1)):
+        one = jax.tree.map(lambda a: a[1], P.randomize_params(key, base, 2))
+        assert [jax.typeof(a) for a in jax.tree.leaves(one)] == [
+            jax.typeof(a) for a in jax.tree.leaves(base)
+        ]
+
+
 def test_high_gain_servo_moves_delta_u_and_rollout_does_not_recompile():
     pl = plant("paper")
     f = jit_rollout("paper")

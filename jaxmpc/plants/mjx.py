@@ -88,9 +88,15 @@ def default_params(arm: MjxArm, *, sensor_noise: float = 0.0, seed: int = 0) -> 
 def randomize_params(key: jax.Array, params: MjxParams, n: int, spread: float = 0.2) -> MjxParams:
     """n worlds (leading axis n) with payload, damping and kv scaled by U(1 - spread, 1 + spread).
 
-    Each world also gets its own noise key; sensor_noise is copied.
+    Each world also gets its own noise key, in the form of `params.key` (a typed key or raw
+    `uint32` data, whichever `key` is), so one world's leaves have the types of `params`' and
+    a function compiled for `params` runs on them without a recompile; sensor_noise is copied.
     """
     k1, k2, k3, k4 = jax.random.split(key, 4)
+    keys = jax.random.split(k4, n)
+    typed = jnp.issubdtype(params.key.dtype, jax.dtypes.prng_key)
+    if typed != jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        keys = jax.random.wrap_key_data(keys) if typed else jax.random.key_data(keys)
 
     def scale(k, x):
         return x * jax.random.uniform(k, (n, *jnp.shape(x)), minval=1 - spread, maxval=1 + spread)
@@ -100,7 +106,7 @@ def randomize_params(key: jax.Array, params: MjxParams, n: int, spread: float = 
         damping=scale(k2, params.damping),
         kv=scale(k3, params.kv),
         sensor_noise=jnp.broadcast_to(params.sensor_noise, (n, *jnp.shape(params.sensor_noise))),
-        key=jax.random.split(k4, n),
+        key=keys,
     )
 
 
