@@ -8,8 +8,8 @@ Compilation is most of the suite's time. Two things cut it:
   passes (`CODEGEN_FLAGS`): about a third of the compile time for the same programs. These flags
   change how XLA turns the (unchanged) HLO into machine code, not what it computes: results
   differ at rounding level, which moves solver iterates within their tolerances.
-  `tests/test_codegen.py` runs a closed loop with XLA's default code generation in a
-  subprocess and compares it with the one compiled here. Set
+  `tests/test_codegen.py` compiles a closed loop once more with XLA's default code
+  generation (per-program options) and compares the two. Set
   `JAXMPC_TEST_DEFAULT_CODEGEN=1` to run the whole suite with the defaults instead.
 """
 

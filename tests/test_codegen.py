@@ -1,14 +1,12 @@
 """The suite's code-generation flags (`conftest.CODEGEN_FLAGS`) change rounding, not results:
-the smooth MPC's closed loop (offline OCP 1, OCP 2 every period, the robust tube), compiled with
-XLA's default code generation in a fresh process, makes the same solves with the same statuses
-as the one compiled in this process. Rounding moves the iterates, so the plans agree to the
-solvers' tolerances (measured: 1.2e-8 on the inputs), not bit for bit; 1e-6 is the demo's
-criterion for the same plans."""
+the smooth MPC's closed loop (offline OCP 1, OCP 2 every period, the robust tube), the same
+lowered program compiled once more with XLA's default code generation (per-program options,
+which take precedence over the process's flags), makes the same solves with the same statuses.
+Rounding moves the iterates, so the plans agree to the solvers' tolerances, not bit for bit;
+1e-6 is the demo's criterion for the same plans. (`JAXMPC_TEST_DEFAULT_CODEGEN=1` runs the
+whole suite, setup included, with the defaults.)"""
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,39 +22,37 @@ from jaxmpc.simulate import sample_disturbance
 # Shares the compiled closed loops of `_arm`: one worker runs the group.
 pytestmark = pytest.mark.xdist_group(GROUP)
 
-HERE = Path(__file__).resolve().parent
-SCRIPT = """
-import sys
-import jax
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp, numpy as np
-from _arm import STEPS, loop, reaching, x0
-from jaxmpc.arm import model as arm
-from jaxmpc.simulate import sample_disturbance
-_, setup = reaching()
-ws = sample_disturbance(jax.random.key(7), "uniform_ball", 1e-3, STEPS, arm.NX, jnp.float64)
-traj = loop("smooth", 3)(x0(), ws, setup.params)
-np.savez(sys.argv[1], xs=traj.xs, us=traj.us, status=traj.info.status)
-"""
+# XLA's defaults for the two options `conftest.CODEGEN_FLAGS` changes.
+XLA_DEFAULTS = {"xla_cpu_use_fusion_emitters": True, "xla_backend_optimization_level": 3}
 
 
 @pytest.mark.slow
-def test_default_codegen_gives_the_same_closed_loop(tmp_path):
-    flags = os.environ.get("XLA_FLAGS", "").replace(CODEGEN_FLAGS, "").strip()
-    assert CODEGEN_FLAGS not in flags
-    env = {**os.environ, "XLA_FLAGS": flags, "PYTHONPATH": str(HERE), "JAX_PLATFORMS": "cpu"}
-    env["JAXMPC_CODEGEN"] = "xla"  # no per-program options either: XLA's defaults throughout
-    out = tmp_path / "default.npz"
-    subprocess.run([sys.executable, "-c", SCRIPT, str(out)], env=env, check=True, cwd=HERE)
-    reference = np.load(out)
+def test_default_codegen_gives_the_same_closed_loop():
     _, setup = reaching()
     ws = sample_disturbance(jax.random.key(7), "uniform_ball", 1e-3, STEPS, arm.NX, jnp.float64)
-    traj = loop("smooth", 3)(x0(), ws, setup.params)
-    np.testing.assert_array_equal(np.asarray(traj.info.status), reference["status"])
-    np.testing.assert_allclose(np.asarray(traj.us), reference["us"], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(traj.xs), reference["xs"], rtol=0, atol=1e-6)
+    args = (x0(), ws, setup.params)
+    traj = loop("smooth", 3)(*args)
+    lowered = loop("smooth", 3).lower(*args)
+    reference = lowered.compile(compiler_options=XLA_DEFAULTS)(*args)
+    np.testing.assert_array_equal(np.asarray(traj.info.status), reference.info.status)
+    np.testing.assert_allclose(np.asarray(traj.us), reference.us, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(traj.xs), reference.xs, rtol=0, atol=1e-6)
     # The loop is not trivial: the inputs move.
-    assert np.max(np.abs(reference["us"])) > 1e-2
+    assert np.max(np.abs(np.asarray(reference.us))) > 1e-2
+
+
+def test_per_program_options_take_precedence_over_the_suite_flags():
+    """What the closed-loop test relies on: a program compiled with `XLA_DEFAULTS` is another
+    executable than under the suite's flags (XLA's fusion emitters wrap the cumulative sum's
+    reduce-window), while the suite's values as options give the suite's executable."""
+    lowered = jax.jit(lambda x: jnp.cumsum(jnp.sin(x)).reshape(4, 4) @ x.reshape(4, 4)).lower(
+        jnp.ones(16)
+    )
+    suite = lowered.compile().as_text()
+    assert CODEGEN_FLAGS in os.environ["XLA_FLAGS"]
+    same = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 0}
+    assert lowered.compile(compiler_options=same).as_text() == suite
+    assert lowered.compile(compiler_options=XLA_DEFAULTS).as_text() != suite
 
 
 def test_modes_from_the_argument_or_the_environment(monkeypatch):
