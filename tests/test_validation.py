@@ -124,41 +124,33 @@ def test_linearization_and_hessian_checks(setup):
     assert h.euler.max() <= h.euler_proven
 
 
-def _tiny_sizes():
-    return validation.Sizes(
-        steps_ahead=8,
-        samples=300,
-        random_check=1000,
-        restarts=2,
-        iterations=60,
-        lin_points=10,
-        lin_pairs=10,
-        hessian_samples=200,
-        bound_samples=500,
-    )
+def _run_cells(nb) -> dict:
+    """Run the notebook's code cells in order through IPython in this process (its shell and
+    display system), writing each cell's printed text and rich outputs into the cell as a
+    kernel would; an error in a cell fails the test. Here rather than in a kernel: the
+    namespace comes back for the checks on the report, and the kernel's start, its imports and
+    its cache writes (`compile_cache.enable()` stores every program) are not paid."""
+    import matplotlib.pyplot as plt
+    from IPython.core.interactiveshell import InteractiveShell
+    from IPython.utils.capture import capture_output
 
-
-def test_verdict_table_and_outputs(tmp_path):
-    report = validation.run_validation(_tiny_sizes(), closed_loop=False)
-    rows = validation.verdict_table(report)
-    by_name = {r["check"]: r for r in rows}
-    assert all(r["holds"] for r in rows if r["check"].endswith("vs robust tube"))
-    assert by_name["gradient search vs best random sequence"]["holds"]
-    assert by_name["linearization remainder vs Taylor bound"]["holds"]
-    assert not by_name["linear worst case vs paper radius"]["holds"]
-    data = validation.write_outputs(report, tmp_path)
-    loaded = json.loads((tmp_path / "verdict.json").read_text())
-    assert loaded["verdict"] == json.loads(json.dumps(data["verdict"]))
-    assert "FAILS" in (tmp_path / "verdict.md").read_text()
-    assert loaded["counterexample"]["deviation"] > loaded["counterexample"]["paper_radius"]
-    verdict = validation.verdict_summary(rows)
-    assert verdict["paper_radius_fails_from_m"] == 2 and verdict["tube_holds"]
+    shell = InteractiveShell.instance()
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        with capture_output() as captured:
+            result = shell.run_cell(cell.source, store_history=False)
+        result.raise_error()
+        cell.outputs = [{"output_type": "stream", "name": "stdout", "text": captured.stdout}]
+        cell.outputs += [{"output_type": "display_data", "data": o.data} for o in captured.outputs]
+    plt.close("all")
+    return shell.user_ns
 
 
 @pytest.mark.slow
-def test_notebook_executes():
+def test_notebook_executes(tmp_path):
     nbformat = require("nbformat")
-    nbclient = require("nbclient")
+    require("IPython")
 
     def verdicts(nb) -> dict:
         """From an executed notebook's outputs: the verdict table (rows of the Markdown table,
@@ -184,10 +176,7 @@ def test_notebook_executes():
     stored = verdicts(nbformat.read(path, as_version=4))
     assert stored["table"], "the stored notebook must hold its executed verdict table"
     nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=1200, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
-    )
-    client.execute()
+    namespace = _run_cells(nb)
     computed = verdicts(nb)
     verdict = computed["summary"]
     # The findings the README states: the paper's radius fails from m = 2, the library's tube
@@ -208,3 +197,17 @@ def test_notebook_executes():
     np.testing.assert_allclose(
         verdict["tube_min_margin"], stored["summary"]["tube_min_margin"], rtol=1e-3
     )
+
+    # The report behind it: its rows by name, and the files `write_outputs` writes.
+    report, rows = namespace["report"], namespace["rows"]
+    by_name = {r["check"]: r for r in rows}
+    assert all(r["holds"] for r in rows if r["check"].endswith("vs robust tube"))
+    assert by_name["gradient search vs best random sequence"]["holds"]
+    assert by_name["linearization remainder vs Taylor bound"]["holds"]
+    assert not by_name["linear worst case vs paper radius"]["holds"]
+    data = validation.write_outputs(report, tmp_path)
+    loaded = json.loads((tmp_path / "verdict.json").read_text())
+    assert loaded["verdict"] == json.loads(json.dumps(data["verdict"]))
+    assert [r["check"] for r in loaded["verdict"]] == [r["check"] for r in computed["table"]]
+    assert "FAILS" in (tmp_path / "verdict.md").read_text()
+    assert loaded["counterexample"]["deviation"] > loaded["counterexample"]["paper_radius"]
