@@ -24,7 +24,7 @@ def ocp_qps(B, seed=0, N=30, nu=3):
     J = rng.normal(size=(B, 2, nu))
     JJ = np.einsum("bai,baj->bij", J, J)
     W = np.einsum("kl,bij->bkilj", np.eye(N), JJ).reshape(B, n, n)
-    H = 0.1 * (S.T @ S + np.einsum("ij,bjk,kl->bil", S.T, W, S)) + 0.01 * np.eye(n)
+    H = 0.1 * (S.T @ S + S.T @ W @ S) + 0.01 * np.eye(n)  # (B, n, n): matmul broadcasts
     G = rng.normal(size=(B, 10, n)) / np.sqrt(n)
     H = H + 0.01 * np.einsum("bki,bkj->bij", G, G)
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
