@@ -23,6 +23,7 @@ Notation: `z = (x, u)`, `F: R^nx x R^nu -> R^nx` a discrete model, `H_i(z) = d^2
   refute a declaration (a counterexample), never prove it: a sampled check.
 """
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -107,12 +108,27 @@ def hessian_block_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: An
     return jnp.stack([jnp.sqrt(jnp.sum(spectral_norm(b) ** 2)) for b in blocks])
 
 
-def _sampled_max(pointwise, params, box, key, samples, margin, what) -> EstimatedBound:
-    """Evaluate `pointwise(x, u, params)` on the box's sample points (jitted, vmapped) and
+def _batched(pointwise, models: tuple):
+    """`jit(vmap)` of `pointwise(*models, x, u, p)` over the points `(xs, us)`. One program per
+    `(pointwise, models)` (and shapes): a second estimate for the same model functions (a
+    second `setup`) reuses it instead of tracing and compiling again."""
+    try:
+        return _batched_cached(pointwise, models)
+    except TypeError:  # an unhashable model object: built anew
+        return _batched_cached.__wrapped__(pointwise, models)
+
+
+@functools.lru_cache(maxsize=64)
+def _batched_cached(pointwise, models):
+    return jax.jit(jax.vmap(lambda x, u, p: pointwise(*models, x, u, p), (0, 0, None)))
+
+
+def _sampled_max(pointwise, models, params, box, key, samples, margin, what) -> EstimatedBound:
+    """Evaluate `pointwise(*models, x, u, params)` on the box's sample points (`_batched`) and
     return its largest value (per output entry) times `1 + margin`; a NaN value (`what`, the
     quantity, names it) is a `ValueError`, not a bound from the other points."""
     xs, us = _evaluation_points(key, box, samples)
-    values = jax.jit(jax.vmap(pointwise, (0, 0, None)))(xs, us, params)
+    values = _batched(pointwise, models)(xs, us, params)
     if checks.is_concrete(values):
         nan = np.any(np.isnan(np.asarray(values).reshape(xs.shape[0], -1)), axis=1)
         _raise_at(what, "NaN", nan, xs, us, "the model is not twice differentiable there")
@@ -146,7 +162,7 @@ def check_finite_on_box(name: str, F: DiscreteModel, params: Any, box: Box, key,
     box = check_box(box)
     _check_sampling(samples, 0.0, F, key)
     xs, us = _evaluation_points(key, box, samples)
-    values = jax.jit(jax.vmap(F, (0, 0, None)))(xs, us, params)
+    values = _batched(_next_state, (F,))(xs, us, params)
     if checks.is_concrete(values):
         bad = ~np.all(np.isfinite(np.asarray(values).reshape(xs.shape[0], -1)), axis=1)
         _raise_at(f"{name}(x, u, p)", "not finite", bad, xs, us, "NaN or inf in the next state")
@@ -165,7 +181,8 @@ def hessian_block_bounds(
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
     return _sampled_max(
-        lambda x, u, p: hessian_block_norms(F, x, u, p),
+        hessian_block_norms,
+        (F,),
         params,
         box,
         key,
@@ -179,6 +196,18 @@ def jacobian_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: Any):
     """`(||dF/dx||_2, ||dF/du||_2)` at `(x, u)`."""
     A, B = jax.jacfwd(F, argnums=(0, 1))(x, u, params)
     return jnp.linalg.norm(A, ord=2), jnp.linalg.norm(B, ord=2)
+
+
+def _stacked_jacobian_norms(F, x, u, params):
+    return jnp.stack(jacobian_norms(F, x, u, params))
+
+
+def _mismatch_norm(F_true, F_model, x, u, params):
+    return jnp.linalg.norm(F_true(x, u, params) - F_model(x, u, params))
+
+
+def _next_state(F, x, u, params):
+    return F(x, u, params)
 
 
 def _evaluation_points(key, box, samples):
@@ -207,7 +236,8 @@ def hessian_bound(
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
     return _sampled_max(
-        lambda x, u, p: hessian_norm(F, x, u, p),
+        hessian_norm,
+        (F,),
         params,
         box,
         key,
@@ -229,7 +259,8 @@ def lipschitz_constants(
     box = check_box(box)
     _check_sampling(samples, margin, F, key)
     both = _sampled_max(
-        lambda x, u, p: jnp.stack(jacobian_norms(F, x, u, p)),
+        _stacked_jacobian_norms,
+        (F,),
         params,
         box,
         key,
@@ -256,7 +287,8 @@ def mismatch_bound(
     _check_sampling(samples, margin, F_true, key)
     checks.callable_("F_model", F_model)
     return _sampled_max(
-        lambda x, u, p: jnp.linalg.norm(F_true(x, u, p) - F_model(x, u, p)),
+        _mismatch_norm,
+        (F_true, F_model),
         params,
         box,
         key,

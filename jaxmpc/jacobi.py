@@ -44,6 +44,7 @@ def _rotate(a, v, p, q, n):
     return a, v
 
 
+@jax.jit  # one program per shape when called outside `jit`, not one per call
 def _max_eig_vec(A):
     """`(lambda_max: (...,), v: (..., n))` of symmetric `A: (..., n, n)`."""
     n = A.shape[-1]

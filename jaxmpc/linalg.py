@@ -24,6 +24,7 @@ def spectral_norm(M: jax.Array) -> jax.Array:
     return safe_sqrt(jnp.linalg.eigvalsh(gram)[..., -1])
 
 
+@jax.jit  # one program per shape when called outside `jit`, not one per call
 def bidiagonal_solve(A: jax.Array, Y: jax.Array) -> jax.Array:
     """`(I - L)^{-1} Y: (N, n, c)` for the unit lower block-bidiagonal `I - L` with
     `L[k, k-1] = A[k]` (`A: (N, n, n)`; `A[0]` is unused), `Y: (N, n, c)` in blocks of rows.

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxmpc import bounds
 from jaxmpc.arm import model as arm
 from jaxmpc.bounds import (
     Box,
@@ -45,6 +46,18 @@ def test_hessian_bound_exceeds_fresh_samples():
     assert float(jnp.max(fresh)) <= float(bound.value)
     # The estimate is not vacuous: the fresh maximum is within the 10% margin of it.
     assert float(jnp.max(fresh)) >= float(bound.value) / 1.1 * 0.98
+
+
+def test_a_second_estimate_of_the_same_model_compiles_nothing():
+    """The sampled maximum's program is kept per estimator and model: the same estimate again
+    (a second `setup`) runs the program compiled for the first."""
+    first = hessian_bound(EULER, PARAMS, BOX, jax.random.key(3), samples=64)
+    program = bounds._batched(hessian_norm, (EULER,))
+    compiled = program._cache_size()
+    again = hessian_bound(EULER, PARAMS, BOX, jax.random.key(3), samples=64)
+    assert float(again.value) == float(first.value)
+    assert bounds._batched(hessian_norm, (EULER,)) is program
+    assert program._cache_size() == compiled >= 1
 
 
 def test_proven_arm_hessian_bound_covers_euler_model():

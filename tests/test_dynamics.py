@@ -82,8 +82,15 @@ def test_rk4_loops_its_stages_above_the_size_rule(monkeypatch):
     size = dynamics._operations(arm.vector_field, x, u, PARAMS)
     assert 0 < size
     results, mu = {}, jnp.arange(1.0, 6.0)
-    for form, threshold in FORMS.items():
+
+    def rule(threshold):
+        # rk4 hands out one model per vector field and settings, and JAX keeps its traces:
+        # a changed rule reaches models built after it.
         monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", threshold)
+        dynamics._shared_cached.cache_clear()
+
+    for form, threshold in FORMS.items():
+        rule(threshold)
         step = rk4(arm.vector_field, 0.1)
         forced = rk4(arm.vector_field, 0.1, loop_stages=form == "looped")
         assert str(jax.make_jaxpr(forced)(x, u, PARAMS)) == str(
@@ -100,9 +107,9 @@ def test_rk4_loops_its_stages_above_the_size_rule(monkeypatch):
         )
     for looped, unrolled in zip(results["looped"], results["unrolled"], strict=True):
         np.testing.assert_allclose(looped, unrolled, rtol=1e-13, atol=1e-14)
-    monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", size)
+    rule(size)
     assert "scan" not in str(jax.make_jaxpr(rk4(arm.vector_field, 0.1))(x, u, PARAMS))
-    monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", size - 1)
+    rule(size - 1)
     assert "scan" in str(jax.make_jaxpr(rk4(arm.vector_field, 0.1))(x, u, PARAMS))
 
 
@@ -294,3 +301,22 @@ def test_additive_plant_adds_the_disturbance_to_the_model_step():
         additive_plant(lambda x, u, p: x, 0, 2)
     with pytest.raises(TypeError, match="nu"):
         additive_plant(lambda x, u, p: x, 2, 2.0)
+
+
+def test_equal_arguments_give_one_model():
+    """One model object per vector field and settings (so a second `setup` reuses what was
+    compiled for the first); an unhashable vector field still gets a model, built anew."""
+    f = arm.vector_field
+    assert rk4(f, 0.1) is rk4(f, 0.1) and euler(f, 0.1) is euler(f, 0.1)
+    assert rk4(f, 0.1) is not rk4(f, 0.2) and rk4(f, 0.1) is not rk4(f, 0.1, substeps=2)
+    assert rk4(f, 0.1, loop_stages=True) is not rk4(f, 0.1, loop_stages=False)
+
+    class Field:
+        __hash__ = None  # unhashable
+
+        def __call__(self, x, u, p):
+            return f(x, u, p)
+
+    x = arm.state_from_angles(jnp.asarray(tasks.START_ANGLES), PARAMS)
+    u = jnp.asarray([0.7, -1.1, 0.9])
+    np.testing.assert_allclose(rk4(Field(), 0.1)(x, u, PARAMS), rk4(f, 0.1)(x, u, PARAMS))

@@ -75,7 +75,13 @@ def solve_dare(
     A, B, Q, R = (v.astype(dtype) for v in (A, B, Q, R))
     eps = jnp.finfo(dtype).eps
     tol = float(100 * eps) if tol is None else tol
+    return _solve_dare(A, B, Q, R, max_iter, tol)
 
+
+# One compiled program per shape, dtype and setting: called outside `jit` (as `setup` does),
+# the loops below would otherwise be traced and compiled again on every call.
+@functools.partial(jax.jit, static_argnums=(4, 5))
+def _solve_dare(A, B, Q, R, max_iter, tol):
     P, iterations, change = _doubling(A, B, Q, R, max_iter, tol)
 
     S = R + B.T @ P @ B
