@@ -1,4 +1,4 @@
-"""Independent references for the tests (Clarabel, OSQP, DAQP, CasADi, nbclient, ...).
+"""Independent references for the tests (Clarabel, OSQP, DAQP, CasADi, IPython, ...).
 
 `require(name)` imports one. Outside CI a missing reference skips the test; in CI (the
 environment variable `CI=true`, as `.ci/run` runs) it fails, so an install that lost a
