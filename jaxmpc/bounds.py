@@ -23,7 +23,6 @@ Notation: `z = (x, u)`, `F: R^nx x R^nu -> R^nx` a discrete model, `H_i(z) = d^2
   refute a declaration (a counterexample), never prove it: a sampled check.
 """
 
-import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -31,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks as checks
+from ._memo import shared
 from .dynamics import DiscreteModel
 from .linalg import spectral_norm
 
@@ -109,17 +109,13 @@ def hessian_block_norms(F: DiscreteModel, x: jax.Array, u: jax.Array, params: An
 
 
 def _batched(pointwise, models: tuple):
-    """`jit(vmap)` of `pointwise(*models, x, u, p)` over the points `(xs, us)`. One program per
-    `(pointwise, models)` (and shapes): a second estimate for the same model functions (a
-    second `setup`) reuses it instead of tracing and compiling again."""
-    try:
-        return _batched_cached(pointwise, models)
-    except TypeError:  # an unhashable model object: built anew
-        return _batched_cached.__wrapped__(pointwise, models)
+    """`jit(vmap)` of `pointwise(*models, x, u, p)` over the points `(xs, us)`, one per
+    `(pointwise, models)` (`_memo.shared`): a second estimate for the same model functions (a
+    second `setup`) runs the program compiled for the first."""
+    return shared(_build_batched, pointwise, models)
 
 
-@functools.lru_cache(maxsize=64)
-def _batched_cached(pointwise, models):
+def _build_batched(pointwise, models):
     return jax.jit(jax.vmap(lambda x, u, p: pointwise(*models, x, u, p), (0, 0, None)))
 
 

@@ -5,7 +5,6 @@ discrete model is `F(x, u, params) -> x+`, the state one sample `delta` later wi
 constant (zero-order hold). `euler` and `rk4` turn the first into the second.
 """
 
-import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -13,31 +12,17 @@ import jax
 import jax.numpy as jnp
 
 from . import _checks as checks
+from ._memo import shared
 
 VectorField = Callable[[jax.Array, jax.Array, Any], jax.Array]
 DiscreteModel = Callable[[jax.Array, jax.Array, Any], jax.Array]
-
-
-def _shared(build, *key):
-    """`build(*key)`, one function object for equal arguments: a second `setup` of the same
-    vector field then gets the same model, and the programs compiled for it (its sampled
-    bounds, loops keyed on it) are reused instead of traced and compiled again."""
-    try:
-        return _shared_cached(build, key)
-    except TypeError:  # an unhashable vector field (a callable object): built anew
-        return build(*key)
-
-
-@functools.lru_cache(maxsize=128)
-def _shared_cached(build, key):
-    return build(*key)
 
 
 def euler(f: VectorField, delta: float) -> DiscreteModel:
     """Explicit Euler: `F(x, u, p) = x + delta f(x, u, p)` (first order)."""
     checks.callable_("f", f)
     _check_delta(delta)
-    return _shared(_euler, f, delta)
+    return shared(_euler, f, delta)
 
 
 def _euler(f, delta):
@@ -86,7 +71,7 @@ def rk4(
         raise ValueError(f"substeps must be a positive int, got {substeps!r}")
     if loop_stages is not None and not isinstance(loop_stages, bool):
         raise ValueError(f"loop_stages must be True, False or None, got {loop_stages!r}")
-    return _shared(_rk4, f, delta, substeps, loop_stages)
+    return shared(_rk4, f, delta, substeps, loop_stages)
 
 
 def _rk4(f, delta, substeps, loop_stages):

@@ -9,7 +9,7 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from jaxmpc import dynamics
+from jaxmpc import _memo, dynamics
 from jaxmpc.arm import model as arm
 from jaxmpc.arm import tasks
 from jaxmpc.dynamics import euler, rk4
@@ -87,7 +87,7 @@ def test_rk4_loops_its_stages_above_the_size_rule(monkeypatch):
         # rk4 hands out one model per vector field and settings, and JAX keeps its traces:
         # a changed rule reaches models built after it.
         monkeypatch.setattr(dynamics, "LOOP_STAGES_ABOVE", threshold)
-        dynamics._shared_cached.cache_clear()
+        _memo._cached.cache_clear()
 
     for form, threshold in FORMS.items():
         rule(threshold)

@@ -7,6 +7,7 @@ import pytest
 import scipy.linalg
 
 from jaxmpc.arm import model as arm
+from jaxmpc.solvers import lqr
 from jaxmpc.solvers.lqr import RiccatiStatus, reduced_lqr, solve_dare
 
 DELTA = arm.PAPER_DELTA
@@ -198,3 +199,22 @@ def test_solve_dare_rejects_bad_shapes():
         solve_dare(A, B, Q[:2, :2], R)
     with pytest.raises(ValueError, match="R must have shape"):
         solve_dare(A, B, Q, np.eye(3))
+
+
+def test_solve_dare_rejects_bad_settings_and_compiles_once():
+    """The settings are static (one compiled program per shape and setting): bad ones are
+    errors naming them before any tracing; a second eager call runs the first's program."""
+    A, B, Q, R = _system(0, 3, 2)
+    with pytest.raises(ValueError, match="max_iter: expected an int >= 1"):
+        solve_dare(A, B, Q, R, max_iter=0)
+    with pytest.raises(TypeError, match="max_iter: expected a static Python int"):
+        solve_dare(A, B, Q, R, max_iter=60.0)
+    with pytest.raises(ValueError, match="tol: expected a finite value > 0"):
+        solve_dare(A, B, Q, R, tol=-1e-9)
+    with pytest.raises(TypeError, match="tol: expected a Python float"):
+        solve_dare(A, B, Q, R, tol=jnp.asarray(1e-9))
+    first = solve_dare(A, B, Q, R, tol=np.float64(1e-12))
+    compiled = lqr._solve_dare._cache_size()
+    again = solve_dare(A, B, Q, R, tol=1e-12)
+    assert lqr._solve_dare._cache_size() == compiled
+    np.testing.assert_array_equal(again.P, first.P)

@@ -89,8 +89,9 @@ def randomize_params(key: jax.Array, params: MjxParams, n: int, spread: float = 
     """n worlds (leading axis n) with payload, damping and kv scaled by U(1 - spread, 1 + spread).
 
     Each world also gets its own noise key, in the form of `params.key` (a typed key or raw
-    `uint32` data, whichever `key` is), so one world's leaves have the types of `params`' and
-    a function compiled for `params` runs on them without a recompile; sensor_noise is copied.
+    `uint32` key data, whatever form `key` has): one world's leaves then have the types of
+    `params`', and a function compiled for `params` runs on them without a recompile;
+    sensor_noise is copied.
     """
     k1, k2, k3, k4 = jax.random.split(key, 4)
     keys = jax.random.split(k4, n)

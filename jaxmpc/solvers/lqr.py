@@ -32,6 +32,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .. import _checks as checks
+
 
 class RiccatiStatus(enum.IntEnum):
     """Outcome of `solve_dare` and `reduced_lqr` (an int32 scalar in `RiccatiSolution`)."""
@@ -73,8 +75,10 @@ def solve_dare(
         raise ValueError(f"R must have shape ({nu}, {nu}), got {R.shape}")
     dtype = jnp.result_type(A, B, Q, R, jnp.float32)
     A, B, Q, R = (v.astype(dtype) for v in (A, B, Q, R))
-    eps = jnp.finfo(dtype).eps
-    tol = float(100 * eps) if tol is None else tol
+    checks.integer("max_iter", max_iter)
+    if tol is not None:
+        checks.positive_float("tol", tol)
+    tol = float(100 * jnp.finfo(dtype).eps) if tol is None else float(tol)
     return _solve_dare(A, B, Q, R, max_iter, tol)
 
 
