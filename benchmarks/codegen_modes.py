@@ -131,7 +131,7 @@ def write(rows, info, out: str) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", nargs="+", default=["smooth", "ideal", "time-triggered"])
-    ap.add_argument("--modes", nargs="+", default=["xla", "legacy", "fast"])
+    ap.add_argument("--modes", nargs="+", default=list(codegen.MODES))
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
     args = ap.parse_args(argv)

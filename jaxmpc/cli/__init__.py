@@ -18,6 +18,8 @@ import os
 import sys
 import traceback
 
+from .. import codegen
+
 CONTROLLER_HELP = "ideal | time-triggered | smooth"
 _FLOAT64_ONLY = ("validate", "faults", "mjx")
 
@@ -212,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--codegen",
-        choices=("xla", "legacy", "fast"),
+        choices=codegen.MODES,
         default=None,
         help="how XLA compiles the closed loops on a CPU (default: $JAXMPC_CODEGEN or xla; "
         "fast: a first result 2-4x sooner, runs 1.7-2.3x longer; jaxmpc.codegen)",
