@@ -20,8 +20,9 @@ from pathlib import Path
 # An environment that turns bytecode off (`PYTHONDONTWRITEBYTECODE`, as this project's CI image
 # does) after an install that wrote none (`pip install --no-compile`) would have every process
 # of the suite (the two workers, the CLI, launcher and build processes the tests start) compile
-# jax and its dependencies from source: `import jax, jaxmpc` took 8.3 s there against 4.1 s
-# with bytecode. Written once by the first process to import a module, read by the others.
+# jax and its dependencies from source: `import jax, jaxmpc, scipy.optimize, matplotlib.pyplot`
+# took 8.3 s there against 4.1 s with bytecode. Written once by the first process to import a
+# module, read by the others.
 sys.dont_write_bytecode = False
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
